@@ -1,0 +1,18 @@
+# Sourced by run.sh and test.sh: make (once) and activate the project's virtual
+# environment in .venv, with the project installed in editable mode.
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+venv="${V2P_VENV:-$here/.venv}"
+py="${PYTHON:-python3}"
+if [ ! -x "$venv/bin/python" ]; then
+  "$py" -m venv "$venv"
+fi
+stamp="$venv/.v2p-installed"
+if [ ! -f "$stamp" ] || [ "$here/pyproject.toml" -nt "$stamp" ]; then
+  "$venv/bin/python" -m pip install --quiet --upgrade pip >/dev/null
+  "$venv/bin/python" -m pip install --quiet -e "$here[test]"
+  touch "$stamp"
+fi
+# shellcheck disable=SC1091
+source "$venv/bin/activate"
+cd "$here"
