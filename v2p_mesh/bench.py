@@ -1,0 +1,21 @@
+"""``v2p bench NAME``: benchmarks that print numbers (never timed assertions in tests)."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+BENCHES = {
+    "codec": "v2p_mesh.j2735.bench",
+    "mesh": "deploy.bench_mesh",
+}
+
+
+def main(argv: Sequence[str]) -> int:
+    args = list(argv)
+    if not args or args[0] not in BENCHES:
+        print(f"usage: v2p bench {{{'|'.join(BENCHES)}}} [OPTIONS]", file=sys.stderr)
+        return 2
+    module = importlib.import_module(BENCHES[args[0]])
+    return int(module.main(args[1:]) or 0)
