@@ -1,0 +1,409 @@
+"""``v2p shaper``: the air between devices.
+
+Devices publish what they transmit on ``v2p/tx/<cell>/<msg>/<id>``; the shaper listens to
+the cells it owns plus every cell within the channel's maximum range, feeds each
+transmission to the pure channel engine (``v2p_mesh.air.Air``: MAC access, airtime,
+propagation, fading, interference, half duplex, CBP), and delivers what each receiver
+heard, when it would have heard it, on the receiver keys, batched per quantum. The frame
+bytes delivered are the bytes sent. Several shapers can split the cells between them
+(``--cells``): each one delivers to the receivers in its own cells.
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import json
+import signal
+import sys
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from v2p_mesh import keys
+from v2p_mesh.delivery import (
+    FRAME_DTYPE,
+    KIND_CODES,
+    build_delivery,
+    decode_presence,
+    decode_tx_header,
+)
+from v2p_mesh.errors import V2PError
+from v2p_mesh.transport import Sample, Transport
+
+
+@dataclass
+class FrameRec:
+    sender_id: str
+    kind: int
+    msg_id: int
+    t_tx_ns: int
+    frame: bytes
+    lat_deg: float
+    lon_deg: float
+    speed_mps: float
+    heading_deg: float
+    latency_us: int = 0
+
+
+@dataclass
+class ShaperStats:
+    tx_received: int = 0
+    tx_late: int = 0
+    tx_malformed: int = 0
+    deliveries_published: int = 0
+    frames_delivered: int = 0
+    presence: int = 0
+    loop_overruns: int = 0
+    busy_s: float = 0.0
+    loops: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class Shaper:
+    """The shaper's logic on a transport; ``step(now_ns)`` does one quantum of work."""
+
+    def __init__(self, scenario: Any, transport: Transport, name: str, run_id: str,
+                 cells: set[str] | None = None, hold_ms: float = 3.0) -> None:
+        from v2p_mesh.air import Air
+        from v2p_mesh.channel_metrics import ChannelMetrics
+
+        self.scenario = scenario
+        self.cfg = scenario.channel
+        self.transport = transport
+        self.name = name
+        self.run_id = run_id
+        self.cells = cells  # None = every cell
+        self.hold_ns = int(hold_ms * 1e6)
+        self.quantum_ns = int(self.cfg.quantum_ms * 1e6)
+        rng = np.random.default_rng(np.random.SeedSequence([scenario.seed, 0x5A4E, sum(map(ord, name))]))
+        self.air = Air(self.cfg, rng)
+        self.metrics = ChannelMetrics(self.cfg)
+        self.stats = ShaperStats()
+        self.start_ns: int | None = None
+        self._last_until_s = 0.0
+        self._next_ref = 0
+        self._frames: dict[int, FrameRec] = {}
+        self._pending: list[tuple[int, int, np.ndarray]] = []  # (due_ns, ref, receiver indices)
+        self._ids: list[str] = []  # device index -> id
+        self._kinds: list[str] = []
+        self._cell_of: dict[int, str] = {}
+        self._rows: dict[str, list[str]] = {}
+        self._cbp: dict[str, dict[float, dict[int, float]]] = defaultdict(dict)
+        self._subs = self._subscribe()
+        self._ctl = transport.subscribe(keys.control_key(run_id), capacity=64)
+        self.stopped = False
+
+    # -- subscriptions ---------------------------------------------------------------------
+    def _listen_cells(self) -> list[str] | None:
+        if self.cells is None:
+            return None
+        from v2p_mesh import geohash
+        from v2p_mesh.channel import max_range_m
+
+        reach = max_range_m(self.cfg)
+        out: set[str] = set()
+        for cell in self.cells:
+            lat0, lat1, lon0, lon1 = geohash.bounds(cell)
+            lat, lon = (lat0 + lat1) / 2, (lon0 + lon1) / 2
+            half_diag = 0.5 * float(np.hypot((lat1 - lat0) * 111_320, (lon1 - lon0) * 111_320 * np.cos(np.radians(lat))))
+            out |= geohash.cells_in_disc(lat, lon, reach + half_diag, len(cell))
+        return sorted(out)
+
+    def _subscribe(self) -> list[Any]:
+        cells = self._listen_cells()
+        if cells is None:
+            return [self.transport.subscribe(keys.TX_SELECTOR, capacity=200_000),
+                    self.transport.subscribe(keys.PRESENCE_SELECTOR, capacity=200_000)]
+        subs = []
+        for c in cells:
+            subs.append(self.transport.subscribe(keys.tx_cell_selector(c), capacity=100_000))
+            subs.append(self.transport.subscribe(keys.presence_selector(c), capacity=100_000))
+        return subs
+
+    def owns(self, cell: str) -> bool:
+        return self.cells is None or any(cell.startswith(c) for c in self.cells)
+
+    # -- input -------------------------------------------------------------------------------
+    def _device(self, device_id: str, kind: str) -> int:
+        idx = self.air.ensure_device(device_id, kind)
+        while len(self._ids) <= idx:
+            self._ids.append("")
+            self._kinds.append("")
+        self._ids[idx] = device_id
+        self._kinds[idx] = kind
+        return idx
+
+    def poll_control(self) -> None:
+        for s in self._ctl.drain():
+            try:
+                msg = json.loads(s.payload)
+            except ValueError:
+                continue
+            if msg.get("cmd") == "start" and self.start_ns is None:
+                self.start_ns = int(msg["start_ns"])
+            elif msg.get("cmd") == "stop":
+                self.stopped = True
+
+    def _ingest(self, samples: list[Sample]) -> list[Any]:
+        from v2p_mesh.air import Tx
+        from v2p_mesh.j2735.peek import peek
+        from v2p_mesh.phy import mpdu_bytes
+
+        assert self.start_ns is not None
+        txs = []
+        for s in samples:
+            parts = s.key.split("/")
+            if len(parts) == 4 and parts[1] == "presence":
+                try:
+                    p = decode_presence(s.payload)
+                except V2PError:
+                    self.stats.tx_malformed += 1
+                    continue
+                idx = self._device(parts[3], p.kind)
+                self.air.set_position(idx, p.e_m, p.n_m)
+                self._cell_of[idx] = parts[2]
+                self.stats.presence += 1
+                continue
+            if len(parts) != 5 or s.attachment is None:
+                self.stats.tx_malformed += 1
+                continue
+            _, _, cell, _msg, dev = parts
+            try:
+                h = decode_tx_header(s.attachment)
+                pk = peek(s.payload)
+            except V2PError:
+                self.stats.tx_malformed += 1
+                continue
+            idx = self._device(dev, h.kind)
+            self.air.set_position(idx, h.e_m, h.n_m)
+            self._cell_of[idx] = cell
+            t_ready = (h.t_ns - self.start_ns) / 1e9
+            if t_ready < self._last_until_s:
+                self.stats.tx_late += 1
+                t_ready = self._last_until_s
+            ref = self._next_ref
+            self._next_ref += 1
+            self._frames[ref] = FrameRec(
+                dev, KIND_CODES.get(h.kind, 1), pk.msg_id, h.t_ns, s.payload,
+                pk.lat_deg if pk.lat_deg is not None else float("nan"),
+                pk.lon_deg if pk.lon_deg is not None else float("nan"),
+                pk.speed if pk.speed is not None else float("nan"),
+                pk.heading_deg if pk.heading_deg is not None else float("nan"),
+            )
+            txs.append(Tx(sender=idx, t_ready_s=t_ready, mpdu_bytes=int(mpdu_bytes(len(s.payload), self.cfg)),
+                          tx_dbm=h.tx_dbm, e_m=h.e_m, n_m=h.n_m, ref=ref))
+            self.stats.tx_received += 1
+        txs.sort(key=lambda t: t.t_ready_s)
+        return txs
+
+    # -- one quantum -------------------------------------------------------------------------
+    def step(self, now_ns: int) -> None:
+        self.poll_control()
+        if self.start_ns is None:
+            for sub in self._subs:
+                sub.drain()  # nothing is on the air before tick 0
+            return
+        t0 = time.perf_counter()
+        samples: list[Sample] = []
+        for sub in self._subs:
+            samples.extend(sub.drain())
+        txs = self._ingest(samples)
+        until_s = max(self._last_until_s, (now_ns - self.hold_ns - self.start_ns) / 1e9)
+        res = self.air.resolve(txs, until_s)
+        self._last_until_s = until_s
+        self.metrics.add(res, self._kinds)
+        self._schedule(res)
+        self._collect_cbp(res)
+        self._flush(now_ns)
+        self.stats.busy_s += time.perf_counter() - t0
+        self.stats.loops += 1
+
+    def _schedule(self, res: Any) -> None:
+        assert self.start_ns is not None
+        refs, rx, lat = res.delivered_ref, res.delivered_rx, res.delivered_latency_s
+        if len(refs) == 0:
+            return
+        order = np.argsort(refs, kind="stable")
+        refs, rx, lat = refs[order], rx[order], lat[order]
+        bounds = np.flatnonzero(np.diff(refs)) + 1
+        for part_rx, part_lat, ref in zip(np.split(rx, bounds), np.split(lat, bounds), refs[np.r_[0, bounds]]):
+            rec = self._frames.get(int(ref))
+            if rec is None:
+                continue
+            latency = float(part_lat.min())
+            rec.latency_us = int(latency * 1e6)
+            due_ns = rec.t_tx_ns + int(latency * 1e9)
+            heapq.heappush(self._pending, (due_ns, int(ref), part_rx))
+
+    def _collect_cbp(self, res: Any) -> None:
+        for t_s, idx, frac in res.cbp:
+            cell = self._cell_of.get(int(idx))
+            if cell is not None and self.owns(cell):
+                self._cbp[cell].setdefault(float(t_s), {})[int(idx)] = float(frac)
+
+    def _flush(self, now_ns: int) -> None:
+        due: dict[str, list[tuple[int, np.ndarray]]] = defaultdict(list)
+        horizon = now_ns + self.quantum_ns // 2
+        while self._pending and self._pending[0][0] <= horizon:
+            _due, ref, rx = heapq.heappop(self._pending)
+            for cell, members in self._by_cell(rx).items():
+                due[cell].append((ref, members))
+        cells = set(due) | set(self._cbp)
+        for cell in cells:
+            self._publish_cell(cell, due.get(cell, []), now_ns)
+        self._cbp.clear()
+        live = {ref for _d, ref, _rx in self._pending}
+        for ref in [r for r in self._frames if r not in live and r < self._next_ref]:
+            if not any(ref == r for r, _m in due.get("", [])):
+                del self._frames[ref]
+
+    def _by_cell(self, rx: np.ndarray) -> dict[str, list[int]]:
+        out: dict[str, list[int]] = defaultdict(list)
+        for i in rx.tolist():
+            cell = self._cell_of.get(i)
+            if cell is not None and self.owns(cell):
+                out[cell].append(i)
+        return out
+
+    def _rows_for(self, cell: str) -> list[str]:
+        present = {self._ids[i] for i, c in self._cell_of.items() if c == cell}
+        rows = [r for r in self._rows.get(cell, []) if r in present]
+        known = set(rows)
+        rows.extend(sorted(present - known))
+        self._rows[cell] = rows
+        return rows
+
+    def _publish_cell(self, cell: str, items: list[tuple[int, list[int]]], now_ns: int) -> None:
+        rows = self._rows_for(cell)
+        if not rows:
+            return
+        row_of = {dev: k for k, dev in enumerate(rows)}
+        senders: list[str] = []
+        sender_idx: dict[str, int] = {}
+        meta = np.zeros(len(items), dtype=FRAME_DTYPE)
+        chunks: list[bytes] = []
+        offset = 0
+        mask = np.zeros((len(rows), len(items)), dtype=bool)
+        for j, (ref, members) in enumerate(items):
+            rec = self._frames[ref]
+            si = sender_idx.get(rec.sender_id)
+            if si is None:
+                si = sender_idx[rec.sender_id] = len(senders)
+                senders.append(rec.sender_id)
+            meta[j] = (si, rec.kind, rec.msg_id, rec.t_tx_ns, rec.latency_us, rec.lat_deg, rec.lon_deg,
+                       rec.speed_mps, rec.heading_deg, offset, len(rec.frame))
+            chunks.append(rec.frame)
+            offset += len(rec.frame)
+            for i in members:
+                k = row_of.get(self._ids[i])
+                if k is not None:
+                    mask[k, j] = True
+        cbp_t: list[float] = []
+        cbp_tab = None
+        if cell in self._cbp:
+            table = self._cbp[cell]
+            cbp_t = sorted(table)
+            cbp_tab = np.full((len(cbp_t), len(rows)), np.nan, dtype=np.float32)
+            for a, t in enumerate(cbp_t):
+                for idx, frac in table[t].items():
+                    k = row_of.get(self._ids[idx])
+                    if k is not None:
+                        cbp_tab[a, k] = frac
+        frames = b"".join(chunks)
+        if self.cfg.delivery == "cell":
+            payload = build_delivery(self.name, now_ns, rows, senders, meta, frames, mask, cbp_t, cbp_tab)
+            self.transport.publish(keys.rx_cell_key(cell), payload)
+            self.stats.deliveries_published += 1
+        else:
+            for k, dev in enumerate(rows):
+                if not mask[k].any() and not cbp_t:
+                    continue
+                payload = build_delivery(self.name, now_ns, [dev], senders, meta, frames, mask[k : k + 1],
+                                         cbp_t, None if cbp_tab is None else cbp_tab[:, k : k + 1])
+                self.transport.publish(keys.rx_key(cell, dev), payload)
+                self.stats.deliveries_published += 1
+        self.stats.frames_delivered += int(mask.sum())
+
+    # -- end ---------------------------------------------------------------------------------
+    def finish(self, out_dir: Path) -> dict[str, Any]:
+        chan_dir = out_dir / "channel"
+        chan_dir.mkdir(parents=True, exist_ok=True)
+        state = self.metrics.to_dict()
+        summary = {
+            "name": self.name,
+            "cells": sorted(self.cells) if self.cells is not None else None,
+            "tx_received": self.stats.tx_received,
+            "tx_late": self.stats.tx_late,
+            "tx_malformed": self.stats.tx_malformed,
+            "deliveries_published": self.stats.deliveries_published,
+            "frames_delivered": self.stats.frames_delivered,
+            "presence": self.stats.presence,
+            "busy_s": round(self.stats.busy_s, 3),
+            "loops": self.stats.loops,
+            "loop_overruns": self.stats.loop_overruns,
+        }
+        tmp = chan_dir / f".{self.name}.json.tmp"
+        tmp.write_text(json.dumps({"summary": summary, "metrics": state}))
+        tmp.replace(chan_dir / f"{self.name}.json")
+        return summary
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="v2p shaper", description=__doc__.splitlines()[0])
+    p.add_argument("--router", action="append", required=True, metavar="ENDPOINT")
+    p.add_argument("--scenario-json", required=True, help="resolved scenario written by 'v2p run'")
+    p.add_argument("--run-id", required=True)
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--name", default="shaper0")
+    p.add_argument("--cells", help="comma-separated geohash cells this shaper owns (default: all)")
+    p.add_argument("--hold-ms", type=float, default=3.0,
+                   help="how long a transmission window stays open for late arrivals (ms)")
+    p.add_argument("--max-run-s", type=float, default=None,
+                   help="stop by itself this long after tick 0 (default: scenario duration + 10 s)")
+    return p.parse_args(list(argv))
+
+
+def main(argv: Sequence[str]) -> int:
+    from bridge.zenoh_transport import ZenohTransport
+    from v2p_mesh.geohash import is_valid
+    from v2p_mesh.scenario import load_resolved
+
+    args = parse_args(argv)
+    cells = None
+    if args.cells:
+        cells = {c.strip() for c in args.cells.split(",") if c.strip()}
+        bad = [c for c in cells if not is_valid(c)]
+        if bad:
+            print(f"v2p shaper: error: --cells: {bad[0]!r} is not a geohash", file=sys.stderr)
+            return 2
+    scenario = load_resolved(Path(args.scenario_json))
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    max_run_s = args.max_run_s if args.max_run_s is not None else scenario.duration_s + 10.0
+    with ZenohTransport(args.router, what=f"shaper {args.name}") as transport:
+        shaper = Shaper(scenario, transport, args.name, args.run_id, cells, args.hold_ms)
+        print(f"ready shaper {args.name} cells={args.cells or 'all'}", flush=True)
+        q = shaper.quantum_ns
+        next_ns = (time.time_ns() // q + 1) * q
+        while not stop.is_set() and not shaper.stopped:
+            now = time.time_ns()
+            if now < next_ns:
+                time.sleep((next_ns - now) / 1e9)
+            elif now - next_ns > q:
+                shaper.stats.loop_overruns += 1
+                next_ns = now
+            shaper.step(time.time_ns())
+            next_ns += q
+            if shaper.start_ns is not None and time.time_ns() > shaper.start_ns + int(max_run_s * 1e9):
+                break
+        summary = shaper.finish(Path(args.out))
+        print(f"shaper {args.name} done: {json.dumps(summary)}", flush=True)
+    return 0

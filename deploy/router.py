@@ -1,0 +1,61 @@
+"""``v2p router``: a Zenoh router opened from Python (zenohd is not on PyPI), tuned to hold
+hundreds of device processes, listening on the given endpoints and meshed with others.
+
+Prints ``ready <endpoint>`` (one line per listen endpoint) once it accepts connections,
+then runs until SIGINT / SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+
+from bridge.zenoh_transport import open_session, router_config
+from v2p_mesh.errors import ConfigError
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="v2p router", description=__doc__.splitlines()[0])
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on (repeatable), default tcp/127.0.0.1:7447")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="another router to mesh with (repeatable)")
+    p.add_argument("--config", metavar="FILE", help="a zenoh JSON5 config file (the scale settings are applied on top)")
+    p.add_argument("--max-sessions", type=int, default=4000)
+    p.add_argument("--accept-pending", type=int, default=4000)
+    return p.parse_args(list(argv))
+
+
+def _check_endpoint(ep: str) -> None:
+    proto, _, addr = ep.partition("/")
+    if proto not in ("tcp", "udp", "tls", "quic", "unixsock-stream", "ws") or not addr:
+        raise ConfigError(f"bad endpoint {ep!r}: expected PROTO/ADDRESS, e.g. tcp/127.0.0.1:7447")
+
+
+def main(argv: Sequence[str]) -> int:
+    args = parse_args(argv)
+    listen = args.listen or ["tcp/127.0.0.1:7447"]
+    for ep in [*listen, *args.connect]:
+        _check_endpoint(ep)
+    conf = router_config(listen, args.connect, args.config, args.max_sessions, args.accept_pending)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(conf, f"router: cannot listen on {', '.join(listen)}")
+    try:
+        for ep in listen:
+            print(f"ready {ep} zid={session.zid()}", flush=True)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    from v2p_mesh.cli import main as cli_main
+
+    sys.exit(cli_main(["router", *sys.argv[1:]]))

@@ -1,0 +1,261 @@
+"""``v2p run SCENARIO``: router, shaper and one OS process per device, then a report.
+
+The spawner resolves and validates the scenario once (devices read the resolved copy),
+starts an embedded router unless ``--router`` is given, starts the shaper, starts every
+device through a forkserver whose preload already holds zenoh, numpy and the compiled
+J2735 codec (never fork after a Zenoh session exists), waits until every device's
+liveliness token is up, tells them all when tick 0 is, shows progress, stops everything at
+the end or on Ctrl-C, and writes ``DIR/report.json``, ``DIR/events.jsonl`` and the plots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import signal
+import sys
+import time
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from deploy.services import Service, start_router
+from v2p_mesh.errors import ConfigError, TransportError
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="a bundled scenario name ('v2p scenarios' lists them) or a path to a TOML file")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE",
+                   help="override a scenario field, e.g. --set duration_s=20 --set channel.model=disc (repeatable)")
+    p.add_argument("--duration", type=float, metavar="S", help="scenario duration in seconds (same as --set duration_s=S)")
+    p.add_argument("--out", metavar="DIR", help="report directory (default: runs/<scenario>-<time>)")
+    p.add_argument("--router", action="append", default=[], metavar="ENDPOINT",
+                   help="use this running router instead of starting one (repeatable)")
+    p.add_argument("--shapers", type=int, default=1, help="number of shaper processes (cells split between them)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--quiet", action="store_true", help="no progress, no timeline")
+    p.add_argument("--start-timeout", type=float, default=90.0, metavar="S",
+                   help="how long to wait for every device to come up")
+
+
+def parse_args(argv: Sequence[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="v2p run", description=__doc__.splitlines()[0])
+    add_run_arguments(p)
+    return p.parse_args(list(argv))
+
+
+class Progress:
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.tty = sys.stderr.isatty()
+        self._last = 0.0
+
+    def update(self, text: str, force: bool = False) -> None:
+        if self.quiet:
+            return
+        now = time.monotonic()
+        if self.tty:
+            sys.stderr.write("\r\x1b[2K" + text)
+            sys.stderr.flush()
+        elif force or now - self._last >= 5.0:
+            self._last = now
+            print(text, file=sys.stderr, flush=True)
+
+    def line(self, text: str) -> None:
+        if self.quiet:
+            return
+        if self.tty:
+            sys.stderr.write("\r\x1b[2K")
+        print(text, file=sys.stderr, flush=True)
+
+    def done(self) -> None:
+        if not self.quiet and self.tty:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def _forkserver_context() -> Any:
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["devices.preload"])
+    return ctx
+
+
+def _raise_interrupt(_signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def format_warning(ev: dict[str, Any]) -> str:
+    return (f"  t={ev.get('t_s', 0):6.2f}s  {ev.get('side', '?'):<7} {ev.get('device', '?'):>8} -> "
+            f"{ev.get('target', '?'):<8} {ev.get('kind', '?').upper():<9} "
+            f"D_lon={ev.get('d_lon_m', float('nan')):6.1f} m  D_lat={ev.get('d_lat_m', float('nan')):5.1f} m  "
+            f"v={ev.get('speed_mps', float('nan')):5.1f} m/s")
+
+
+def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
+    from bridge.zenoh_transport import ZenohTransport, use_small_runtime
+    from deploy.report import build_report, write_report
+    from devices.main import DeviceArgs, device_entry
+    from devices.runtime import ControlMsg, encode_control, pss_mb
+    from v2p_mesh import keys
+    from v2p_mesh.scenario import load_scenario, write_resolved
+
+    overrides = list(args.overrides)
+    if args.duration is not None:
+        if args.duration <= 0:
+            raise ConfigError(f"--duration must be > 0 seconds, got {args.duration}")
+        overrides.append(f"duration_s={args.duration}")
+    if args.shapers < 1:
+        raise ConfigError(f"--shapers must be >= 1, got {args.shapers}")
+    scenario = load_scenario(args.scenario, overrides)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{stamp}"
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in (out / "devices").glob("*.json") if (out / "devices").exists() else []:
+        stale.unlink()
+    resolved = out / "scenario.json"
+    write_resolved(scenario, resolved)
+    run_id = uuid.uuid4().hex[:12]
+    progress = Progress(args.quiet)
+    services: list[Service] = []
+    procs: list[Any] = []
+    transport = None
+    interrupted = False
+    t_wall0 = time.time()
+    use_small_runtime()
+    prev_handler = signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    devices = list(scenario.devices)
+    pss_samples: dict[str, float] = {}
+    events: list[dict[str, Any]] = []
+    up_s = None
+    try:
+        if args.router:
+            router_eps = list(args.router)
+        else:
+            router, ep = start_router(out / "logs")
+            services.append(router)
+            router_eps = [ep]
+        progress.line(f"v2p run {scenario.name}: {len(devices)} devices, {scenario.duration_s:g} s, "
+                      f"channel {scenario.channel.model}/{scenario.channel.fading}, router {', '.join(router_eps)}, out {out}")
+        transport = ZenohTransport(router_eps, what="v2p run")
+        events_sub = transport.subscribe(keys.events_selector(run_id), capacity=100_000)
+        from deploy.sharding import split_cells
+
+        shard_cells = split_cells(scenario, args.shapers)
+        for i, cells in enumerate(shard_cells):
+            name = f"shaper{i}"
+            sargs = ["shaper", "--scenario-json", str(resolved), "--run-id", run_id, "--out", str(out), "--name", name]
+            for ep in router_eps:
+                sargs += ["--router", ep]
+            if cells is not None:
+                sargs += ["--cells", ",".join(cells)]
+            svc = Service(name, sargs, out / "logs" / f"{name}.log")
+            services.append(svc)
+        for svc in services:
+            if svc.name.startswith("shaper"):
+                svc.wait_ready(60)
+        ctx = _forkserver_context()
+        t_spawn = time.monotonic()
+        for spec in devices:
+            dargs = DeviceArgs(str(resolved), spec.id, tuple(router_eps), run_id, str(out))
+            p = ctx.Process(target=device_entry, args=(dargs,), name=f"v2p-{spec.id}", daemon=False)
+            p.start()
+            procs.append(p)
+            progress.update(f"starting devices {len(procs)}/{len(devices)}")
+        # wait for every liveliness token
+        deadline = time.monotonic() + args.start_timeout
+        n_up = 0
+        while True:
+            n_up = len(transport.alive(keys.ALIVE_SELECTOR + "", timeout_s=2.0))
+            progress.update(f"devices up {n_up}/{len(devices)}  ({time.monotonic() - t_spawn:.1f} s)")
+            if n_up >= len(devices):
+                break
+            dead = [p for p in procs if p.exitcode not in (None, 0)]
+            if dead:
+                raise TransportError(f"{len(dead)} device process(es) failed to start (first: {dead[0].name}, exit {dead[0].exitcode}); see {out / 'logs'}")
+            if time.monotonic() > deadline:
+                raise TransportError(f"only {n_up}/{len(devices)} devices came up within {args.start_timeout:.0f} s")
+            time.sleep(0.2)
+        up_s = time.monotonic() - t_spawn
+        progress.line(f"all {len(devices)} devices up in {up_s:.1f} s")
+        start_ns = time.time_ns() + 1_000_000_000
+        for _ in range(3):
+            transport.publish(keys.control_key(run_id), encode_control(ControlMsg("start", start_ns)))
+            time.sleep(0.05)
+        end_ns = start_ns + int(scenario.duration_s * 1e9)
+        pss_at = start_ns + int(min(scenario.duration_s / 2, 5.0) * 1e9)
+        n_warn = 0
+        while time.time_ns() < end_ns + 300_000_000:
+            for s in events_sub.drain():
+                try:
+                    ev = json.loads(s.payload)
+                except ValueError:
+                    continue
+                events.append(ev)
+                if ev.get("onset") and ev.get("alerted", True):
+                    n_warn += 1
+                    progress.line(format_warning(ev))
+            if not pss_samples and time.time_ns() >= pss_at:
+                for spec, p in zip(devices, procs):
+                    v = pss_mb(p.pid)
+                    if v is not None:
+                        pss_samples[spec.id] = v
+            t = max(0.0, (time.time_ns() - start_ns) / 1e9)
+            alive = sum(1 for p in procs if p.is_alive())
+            progress.update(f"t={min(t, scenario.duration_s):6.1f}/{scenario.duration_s:g} s  "
+                            f"devices {alive}/{len(devices)}  warnings {n_warn}")
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        interrupted = True
+        progress.line("interrupted: stopping everything")
+    finally:
+        if transport is not None:
+            try:
+                transport.publish(keys.control_key(run_id), encode_control(ControlMsg("stop")))
+            except Exception:
+                pass
+        deadline = time.monotonic() + 15
+        for p in procs:
+            p.join(max(0.1, deadline - time.monotonic()))
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(5)
+            if p.is_alive():
+                p.kill()
+                p.join(2)
+        if transport is not None:
+            for s in events_sub.drain():
+                try:
+                    events.append(json.loads(s.payload))
+                except ValueError:
+                    pass
+            transport.close()
+        for svc in reversed(services):
+            svc.stop()
+        signal.signal(signal.SIGTERM, prev_handler)
+        progress.done()
+    report = build_report(scenario, out, events, pss_samples, up_s=up_s, wall_s=time.time() - t_wall0,
+                          interrupted=interrupted, plots=not args.no_plots)
+    write_report(out, report)
+    return report
+
+
+def main(argv: Sequence[str]) -> int:
+    args = parse_args(argv)
+    report = run_scenario(args)
+    if not args.quiet:
+        from deploy.report import print_summary
+
+        print_summary(report)
+    return 130 if report.get("interrupted") else 0
+
+
+if __name__ == "__main__":
+    from v2p_mesh.cli import main as cli_main
+
+    sys.exit(cli_main(["run", *sys.argv[1:]]))

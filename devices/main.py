@@ -1,0 +1,79 @@
+"""Entry point of one device process (a vehicle's WSU or a phone).
+
+Started by ``v2p run`` through a forkserver (``device_entry``) or by hand as
+``v2p device --scenario-json FILE --device ID --router EP --run-id RID --out DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import msgspec
+
+from v2p_mesh.errors import V2PError
+
+
+class DeviceArgs(msgspec.Struct, frozen=True):
+    scenario_json: str
+    device_id: str
+    router: tuple[str, ...]
+    run_id: str
+    out_dir: str
+    start_timeout_s: float = 120.0
+
+
+def run_device(args: DeviceArgs) -> int:
+    from bridge.zenoh_transport import ZenohTransport
+    from devices.logic import make_logic
+    from devices.runtime import DeviceRuntime, install_signal_handlers, phase_for, pss_mb, write_stats
+    from v2p_mesh import keys
+    from v2p_mesh.scenario import load_resolved
+
+    scenario = load_resolved(Path(args.scenario_json))
+    index, spec = scenario.find_device(args.device_id)
+    logic = make_logic(scenario, spec, index)
+    with ZenohTransport(list(args.router), what=f"device {args.device_id}") as transport:
+        rt = DeviceRuntime(
+            logic,
+            transport,
+            args.run_id,
+            duration_s=scenario.duration_s,
+            delivery_mode=scenario.channel.delivery,
+            phase_s=phase_for(index, scenario.seed, 0.1),
+        )
+        install_signal_handlers(rt.stop_event)
+        transport.declare_token(keys.alive_key(logic.kind, args.device_id))
+        start_ns = rt.wait_for_start(args.start_timeout_s)
+        if start_ns is not None:
+            rt.run(start_ns)
+        stats = rt.stats()
+        stats["pss_mb"] = pss_mb()
+        stats["started"] = start_ns is not None
+        write_stats(Path(args.out_dir), stats)
+    return 0
+
+
+def device_entry(args: DeviceArgs) -> None:
+    """multiprocessing target: exit code 0 on success, 1 with one line on a V2PError."""
+    try:
+        code = run_device(args)
+    except V2PError as exc:
+        print(f"device {args.device_id}: error: {exc}", file=sys.stderr, flush=True)
+        code = 1
+    except KeyboardInterrupt:
+        code = 130
+    sys.exit(code)
+
+
+def main(argv: Sequence[str]) -> int:
+    p = argparse.ArgumentParser(prog="v2p device", description=__doc__.splitlines()[0])
+    p.add_argument("--scenario-json", required=True, help="resolved scenario written by 'v2p run'")
+    p.add_argument("--device", required=True)
+    p.add_argument("--router", action="append", required=True)
+    p.add_argument("--run-id", required=True)
+    p.add_argument("--out", required=True)
+    a = p.parse_args(list(argv))
+    return run_device(DeviceArgs(a.scenario_json, a.device, tuple(a.router), a.run_id, a.out))

@@ -1,0 +1,240 @@
+"""The edge of a device process: session, clock, keys, control, shutdown.
+
+``DeviceRuntime`` owns the Zenoh transport and the 10 Hz clock and drives a device
+*logic* object (``devices.vehicle.VehicleLogic`` / ``devices.phone.PhoneLogic``) that knows
+nothing of processes or Zenoh. What a device hears arrives only through its receiver key,
+from the shaper.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import msgspec
+
+from devices.clock import TickClock
+from v2p_mesh import keys
+from v2p_mesh.delivery import Presence, Received, TxHeader, decode_delivery, encode_presence, encode_tx_header, for_receiver
+from v2p_mesh.errors import V2PError
+from v2p_mesh.transport import Transport
+
+
+@dataclass
+class Outgoing:
+    msg: str  # "bsm" | "psm"
+    frame: bytes
+    tx_dbm: float
+
+
+@dataclass
+class StepResult:
+    outgoing: list[Outgoing]
+    e_m: float
+    n_m: float
+    cell: str
+    events: list[dict[str, Any]] = field(default_factory=list)
+
+
+class DeviceLogic(Protocol):
+    device_id: str
+    kind: str  # "vehicle" | "phone"
+
+    def step(self, t_s: float, now_ns: int) -> StepResult: ...
+
+    def on_delivery(self, received: Received, now_ns: int) -> None: ...
+
+    def stats(self) -> dict[str, Any]: ...
+
+
+class ControlMsg(msgspec.Struct):
+    cmd: str  # "start" | "stop"
+    start_ns: int = 0
+
+
+_ctl_dec = msgspec.json.Decoder(ControlMsg)
+
+
+def encode_control(msg: ControlMsg) -> bytes:
+    return msgspec.json.encode(msg)
+
+
+class DeviceRuntime:
+    """Runs one device logic on a transport until the scenario ends or it is told to stop."""
+
+    def __init__(
+        self,
+        logic: DeviceLogic,
+        transport: Transport,
+        run_id: str,
+        duration_s: float,
+        delivery_mode: str = "cell",
+        period_s: float = 0.1,
+        phase_s: float = 0.0,
+        presence_every_s: float = 0.5,
+    ) -> None:
+        self.logic = logic
+        self.transport = transport
+        self.run_id = run_id
+        self.duration_s = duration_s
+        self.delivery_mode = delivery_mode
+        self.period_s = period_s
+        self.phase_s = phase_s
+        self.presence_every_s = presence_every_s
+        self.stop_event = threading.Event()
+        self.clock: TickClock | None = None
+        self.sent = 0
+        self.deliveries = 0
+        self.decode_errors = 0
+        self._rx_sub: Any = None
+        self._rx_cell: str | None = None
+        self._row_hint = -1
+        self._last_presence_t = -1e9
+        self._ctl = transport.subscribe(keys.control_key(run_id), capacity=64)
+
+    # -- control -------------------------------------------------------------------------
+    def _poll_control(self) -> int | None:
+        start = None
+        for s in self._ctl.drain():
+            try:
+                msg = _ctl_dec.decode(s.payload)
+            except msgspec.DecodeError:
+                continue
+            if msg.cmd == "stop":
+                self.stop_event.set()
+            elif msg.cmd == "start":
+                start = msg.start_ns
+        return start
+
+    def wait_for_start(self, timeout_s: float) -> int | None:
+        deadline = time.monotonic() + timeout_s
+        while not self.stop_event.is_set() and time.monotonic() < deadline:
+            start = self._poll_control()
+            if start is not None:
+                return start
+            time.sleep(0.01)
+        return None
+
+    # -- receive ---------------------------------------------------------------------------
+    def _follow_cell(self, cell: str) -> None:
+        if cell == self._rx_cell:
+            return
+        old = self._rx_sub
+        key = keys.rx_cell_key(cell) if self.delivery_mode == "cell" else keys.rx_key(cell, self.logic.device_id)
+        self._rx_sub = self.transport.subscribe(key, capacity=4096)
+        self._rx_cell = cell
+        if old is not None:
+            # keep the old one until the new one exists so a cell change loses nothing
+            for s in old.drain():
+                self._handle_delivery(s.payload)
+            old.close()
+
+    def _handle_delivery(self, payload: bytes) -> None:
+        try:
+            d = decode_delivery(payload)
+        except V2PError:
+            self.decode_errors += 1
+            return
+        got, self._row_hint = for_receiver(d, self.logic.device_id, self._row_hint)
+        if got is not None:
+            self.deliveries += 1
+            self.logic.on_delivery(got, time.time_ns())
+
+    def _drain(self) -> None:
+        if self._rx_sub is not None:
+            for s in self._rx_sub.drain():
+                self._handle_delivery(s.payload)
+
+    # -- main loop ---------------------------------------------------------------------------
+    def run(self, start_ns: int) -> None:
+        self.clock = clock = TickClock(self.period_s, start_ns, self.phase_s)
+        me = self.logic.device_id
+        kind = self.logic.kind
+        seq = 0
+        while not self.stop_event.is_set():
+            _k, t_s = clock.wait()
+            if t_s > self.duration_s:
+                break
+            self._poll_control()
+            self._drain()
+            now_ns = time.time_ns()
+            res = self.logic.step(t_s, now_ns)
+            self._follow_cell(res.cell)
+            for out in res.outgoing:
+                seq += 1
+                header = encode_tx_header(TxHeader(time.time_ns(), res.e_m, res.n_m, out.tx_dbm, kind, seq))
+                self.transport.publish(keys.tx_key(res.cell, out.msg, me), out.frame, header)
+                self.sent += 1
+            if not res.outgoing and t_s - self._last_presence_t >= self.presence_every_s:
+                self._last_presence_t = t_s
+                p = Presence(time.time_ns(), res.e_m, res.n_m, kind, False)
+                self.transport.publish(keys.presence_key(res.cell, me), encode_presence(p))
+            elif res.outgoing:
+                self._last_presence_t = t_s
+            for ev in res.events:
+                self.transport.publish(keys.events_key(self.run_id, me), json.dumps(ev).encode())
+        self._drain()
+
+    def stats(self) -> dict[str, Any]:
+        clock = self.clock
+        out = {
+            "device": self.logic.device_id,
+            "kind": self.logic.kind,
+            "pid": os.getpid(),
+            "sent": self.sent,
+            "deliveries": self.deliveries,
+            "delivery_decode_errors": self.decode_errors,
+            "ticks": clock.ticks if clock else 0,
+            "ticks_missed": clock.missed if clock else 0,
+        }
+        out.update(self.logic.stats())
+        return out
+
+
+def install_signal_handlers(stop: threading.Event) -> None:
+    def handler(_signum: int, _frame: object) -> None:
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+
+
+def write_stats(out_dir: Path, stats: dict[str, Any]) -> None:
+    devdir = out_dir / "devices"
+    devdir.mkdir(parents=True, exist_ok=True)
+    tmp = devdir / f".{stats['device']}.json.tmp"
+    tmp.write_text(json.dumps(stats))
+    tmp.replace(devdir / f"{stats['device']}.json")
+
+
+def pss_mb(pid: int | None = None) -> float | None:
+    path = f"/proc/{pid or os.getpid()}/smaps_rollup"
+    try:
+        for line in Path(path).read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def phase_for(device_index: int, seed: int, period_s: float) -> float:
+    """A reproducible per-device tick phase in [0, period)."""
+    import numpy as np
+
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x7A5E, device_index]))
+    return float(rng.uniform(0.0, period_s))
+
+
+def parse_endpoints(values: Sequence[str]) -> list[str]:
+    eps: list[str] = []
+    for v in values:
+        eps.extend(x.strip() for x in v.split(",") if x.strip())
+    return eps
