@@ -1,0 +1,116 @@
+"""Shared fixtures: a real Zenoh router on a free loopback port, owned by the test."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLES = REPO.parent / "shared" / "j2735-samples" / "messages.tsv"
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class RouterProc:
+    """A ``v2p router`` child process in its own process group."""
+
+    def __init__(self, tmp: Path, port: int | None = None) -> None:
+        self.port = port or _free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.log = tmp / f"router-{self.port}.log"
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self, timeout_s: float = 20.0) -> RouterProc:
+        with open(self.log, "ab") as log:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "v2p_mesh.cli", "router", "--listen", self.endpoint],
+                stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True, cwd=REPO,
+            )
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if "ready" in self.log.read_text(errors="replace"):
+                return self
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"router exited: {self.log.read_text()[-500:]}")
+            time.sleep(0.05)
+        raise RuntimeError("router did not become ready")
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        self.proc = None
+
+
+@pytest.fixture
+def router(tmp_path: Path) -> Iterator[RouterProc]:
+    r = RouterProc(tmp_path).start()
+    try:
+        yield r
+    finally:
+        r.stop()
+
+
+@pytest.fixture(scope="session")
+def samples() -> list[tuple[str, str, str]]:
+    if not SAMPLES.exists():
+        pytest.skip("../shared/j2735-samples not present")
+    rows = []
+    for line in SAMPLES.read_text().splitlines()[1:]:
+        kind, hexstr, source = line.split("\t")
+        rows.append((kind, hexstr, source))
+    return rows
+
+
+def children_of(pid: int) -> list[int]:
+    import psutil
+
+    try:
+        return [p.pid for p in psutil.Process(pid).children(recursive=True)]
+    except psutil.NoSuchProcess:
+        return []
+
+
+@pytest.fixture
+def no_leaked_processes() -> Iterator[None]:
+    """Fails the test if it leaves child processes of the test runner behind."""
+    before = set(children_of(os.getpid()))
+    yield
+    deadline = time.monotonic() + 10
+    leaked: set[int] = set()
+    while time.monotonic() < deadline:
+        import psutil
+
+        leaked = set()
+        for pid in set(children_of(os.getpid())) - before:
+            try:
+                if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                    leaked.add(pid)
+            except psutil.NoSuchProcess:
+                pass
+        if not leaked:
+            return
+        time.sleep(0.2)
+    for pid in leaked:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    pytest.fail(f"processes left behind: {sorted(leaked)}")

@@ -1,0 +1,139 @@
+"""``v2p j2735 decode|encode``: hex MessageFrames (one per line) <-> JSON objects (one per line).
+
+    v2p j2735 decode [FILE|-] [--hex HEX ...] [--asn FILE ...] [--allow-trailing]
+    v2p j2735 encode [FILE|-] [--asn FILE ...]
+
+``decode`` reads hex frames (blank lines and ``#`` comments skipped) and prints each as the
+standard's MessageFrame in JSON (see ``v2p_mesh.j2735.jsonform`` for the shape: OCTET
+STRING as hex, BIT STRING as ``{"hex", "bits"}``, CHOICE as ``[name, value]``). A line that
+fails prints ``{"error": "line N: ..."}`` and the command exits 1 after the other lines.
+With ``--allow-trailing`` a frame followed by extra bytes is printed with
+``"trailing_hex"`` instead of failing. ``encode`` reads those JSON lines back and prints hex
+(a ``trailing_hex`` is appended again, so decode -> encode is byte-exact); failing lines are
+reported on stderr and the command exits 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Iterator, Sequence
+from typing import IO
+
+from v2p_mesh.errors import CodecError, TrailingBytesError, V2PError
+from v2p_mesh.j2735.codec import J2735Codec, default_codec
+from v2p_mesh.j2735.jsonform import frame_from_json, frame_to_json
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="v2p j2735", description="J2735 MessageFrames: hex <-> JSON"
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    dec = sub.add_parser("decode", help="hex frames (one per line) -> JSON lines")
+    dec.add_argument("file", nargs="?", default=None, help="input file, '-' for stdin (default)")
+    dec.add_argument("--hex", action="append", default=[], help="a frame given on the command line")
+    dec.add_argument(
+        "--allow-trailing",
+        action="store_true",
+        help="report bytes after a frame instead of failing",
+    )
+    enc = sub.add_parser("encode", help="JSON lines -> hex frames")
+    enc.add_argument("file", nargs="?", default=None, help="input file, '-' for stdin (default)")
+    for p in (dec, enc):
+        p.add_argument(
+            "--asn",
+            action="append",
+            default=None,
+            metavar="FILE",
+            help="your own J2735 ASN.1 file(s)",
+        )
+    return parser
+
+
+def _lines(path: str | None, stdin: IO[str]) -> Iterator[tuple[int, str]]:
+    if path is None or path == "-":
+        yield from enumerate(stdin, 1)
+        return
+    try:
+        with open(path, encoding="utf-8") as fh:
+            yield from enumerate(fh, 1)
+    except OSError as exc:
+        raise CodecError(f"cannot read {path}: {exc.strerror}") from exc
+
+
+def decode_lines(
+    codec: J2735Codec, lines: Iterator[tuple[int, str]], allow_trailing: bool, out: IO[str]
+) -> int:
+    """Decode numbered hex lines to JSON lines on ``out``; the number of failed lines."""
+    failed = 0
+    for number, raw in lines:
+        text = raw.strip()
+        if not text or text.startswith("#"):
+            continue
+        try:
+            try:
+                data = bytes.fromhex(text)
+            except ValueError:
+                raise CodecError("not a hex string") from None
+            try:
+                obj = frame_to_json(codec.decode_frame_dict(data))
+            except TrailingBytesError as exc:
+                if not allow_trailing:
+                    raise
+                obj = frame_to_json(exc.value)  # type: ignore[arg-type]
+                obj["trailing_hex"] = exc.trailing.hex()
+        except CodecError as exc:
+            failed += 1
+            obj = {"error": f"line {number}: {exc}"}
+        out.write(json.dumps(obj, separators=(",", ":")) + "\n")
+    return failed
+
+
+def encode_lines(
+    codec: J2735Codec, lines: Iterator[tuple[int, str]], out: IO[str], err: IO[str]
+) -> int:
+    """Encode numbered JSON lines to hex lines on ``out``; the number of failed lines."""
+    failed = 0
+    for number, raw in lines:
+        text = raw.strip()
+        if not text or text.startswith("#"):
+            continue
+        try:
+            try:
+                obj = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise CodecError(f"not JSON ({exc.msg})") from None
+            trailing = b""
+            if isinstance(obj, dict) and "trailing_hex" in obj:
+                obj = dict(obj)
+                try:
+                    trailing = bytes.fromhex(obj.pop("trailing_hex"))
+                except (TypeError, ValueError):
+                    raise CodecError("trailing_hex is not a hex string") from None
+            data = codec.encode_frame_dict(frame_from_json(codec, obj)) + trailing
+        except CodecError as exc:
+            failed += 1
+            err.write(f"line {number}: {exc}\n")
+            continue
+        out.write(data.hex() + "\n")
+    return failed
+
+
+def main(argv: Sequence[str]) -> int:
+    args = _parser().parse_args(list(argv))
+    try:
+        codec = J2735Codec(args.asn) if args.asn else default_codec()
+    except V2PError as exc:
+        print(f"v2p j2735: {exc}", file=sys.stderr)
+        return 2
+    if args.command == "decode":
+        if args.hex:
+            lines: Iterator[tuple[int, str]] = iter(enumerate(args.hex, 1))
+        else:
+            lines = _lines(args.file, sys.stdin)
+        failed = decode_lines(codec, lines, args.allow_trailing, sys.stdout)
+    else:
+        failed = encode_lines(codec, _lines(args.file, sys.stdin), sys.stdout, sys.stderr)
+    return 1 if failed else 0

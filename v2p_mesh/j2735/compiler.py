@@ -1,0 +1,148 @@
+"""Compile J2735 ASN.1 for UPER, once per process, with the BIT STRING extension fix.
+
+Parsing ASN.1 text is the slow part of asn1tools (about 0.25 s for the built-in module,
+seconds for the official files), so the parsed dictionary is pickled in a user cache
+directory keyed by the files' contents, the asn1tools version and this module's format
+version; when that directory cannot be written the module simply parses every time.
+
+Stock asn1tools 0.169 raises ``NotImplementedError`` for an extensible-size BIT STRING
+whose length lies outside its root (J2735's ``VehicleEventFlags`` with ``eventJackKnife``
+is 14 bits against a root of 13). The compiler here swaps in ``ExtensibleBitString``,
+which implements X.691 16.6/16.11: one extension bit, then (outside the root) the length
+as a semi-constrained whole number (a length determinant) followed by the bits.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import asn1tools
+from asn1tools.codecs import uper
+
+from v2p_mesh.errors import CodecError
+
+BUILTIN_ASN = Path(__file__).with_name("v2p-j2735.asn")
+_CACHE_FORMAT = 1
+
+
+class ExtensibleBitString(uper.BitString):
+    """``uper.BitString`` that also encodes and decodes lengths outside the size root."""
+
+    def encode(self, data: tuple[bytes, int], encoder: Any) -> None:
+        if not self.has_extension_marker:
+            super().encode(data, encoder)
+            return
+        value, number_of_bits = data
+        if self.has_named_bits:
+            # Named-bit strings drop trailing zeros first (X.691 16.2), so whether the value
+            # is inside the root is decided on the canonical length.
+            value, number_of_bits = self.rstrip_zeros(value, number_of_bits)
+        if self.minimum <= number_of_bits <= self.maximum:
+            super().encode((value, number_of_bits), encoder)
+            return
+        encoder.append_bit(1)
+        offset = 0
+        for offset, length in encoder.append_length_determinant_chunks(number_of_bits):
+            chunk = bytes(value[offset // 8 : (offset + length + 7) // 8])
+            chunk += b"\x00" * ((length + 7) // 8 - len(chunk))
+            encoder.append_bits(chunk, length)
+
+    def decode(self, decoder: Any) -> tuple[bytes, int]:
+        if not self.has_extension_marker:
+            return super().decode(decoder)
+        if not decoder.read_bit():
+            number_of_bits = self.minimum
+            if self.minimum != self.maximum:
+                number_of_bits += decoder.read_non_negative_binary_integer(self.number_of_bits)
+            return (decoder.read_bits(number_of_bits), number_of_bits)
+        parts: list[tuple[bytes, int]] = []
+        for length in decoder.read_length_determinant_chunks():
+            parts.append((decoder.read_bits(length), length))
+        if len(parts) == 1:
+            return parts[0]
+        total = sum(n for _, n in parts)
+        joined = 0
+        for chunk, n in parts:
+            joined = (joined << n) | (int.from_bytes(chunk, "big") >> (8 * len(chunk) - n))
+        nbytes = (total + 7) // 8
+        return ((joined << (8 * nbytes - total)).to_bytes(nbytes, "big"), total)
+
+
+class _Compiler(uper.Compiler):
+    def compile_type(self, name: str, type_descriptor: Mapping[str, Any], module_name: str) -> Any:
+        compiled = super().compile_type(name, type_descriptor, module_name)
+        if type(compiled) is uper.BitString:
+            compiled.__class__ = ExtensibleBitString
+        return compiled
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "v2p-mesh"
+
+
+def _parse(paths: Sequence[Path], cache_dir: Path | None) -> dict[str, Any]:
+    texts = []
+    for path in paths:
+        try:
+            texts.append(path.read_bytes())
+        except OSError as exc:
+            raise CodecError(f"cannot read ASN.1 file {path}: {exc.strerror}") from exc
+    key = hashlib.sha256()
+    key.update(f"{_CACHE_FORMAT}:{asn1tools.__version__}".encode())
+    for text in texts:
+        key.update(hashlib.sha256(text).digest())
+    cache_file = cache_dir / f"asn-{key.hexdigest()[:32]}.pickle" if cache_dir else None
+    if cache_file is not None:
+        try:
+            return pickle.loads(cache_file.read_bytes())
+        except Exception:  # noqa: BLE001 - a missing or stale cache is just a miss
+            pass
+    try:
+        parsed = asn1tools.parse_string(
+            "\n".join(t.decode("utf-8", errors="replace") for t in texts)
+        )
+    except asn1tools.ParseError as exc:
+        names = ", ".join(str(p) for p in paths)
+        raise CodecError(f"cannot parse ASN.1 ({names}): {exc}") from exc
+    if cache_file is not None:
+        try:
+            cache_file.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=cache_file.parent, suffix=".tmp")
+            with os.fdopen(fd, "wb") as out:
+                out.write(pickle.dumps(parsed))
+            os.replace(tmp, cache_file)
+        except OSError:
+            pass  # read-only home or cache: parse again next time
+    return parsed
+
+
+_COMPILED: dict[tuple[str, ...], dict[str, dict[str, Any]]] = {}
+
+
+def compile_modules(
+    asn_files: Sequence[str | Path] | None = None, cache_dir: Path | None | bool = True
+) -> dict[str, dict[str, Any]]:
+    """Module name -> type name -> asn1tools UPER ``CompiledType``, cached per process.
+
+    ``cache_dir=True`` uses ``$XDG_CACHE_HOME/v2p-mesh`` (``~/.cache/v2p-mesh``); ``None`` or
+    ``False`` disables the on-disk parse cache.
+    """
+    paths = [Path(p) for p in (asn_files or [BUILTIN_ASN])]
+    key = tuple(str(p.resolve()) for p in paths)
+    if key in _COMPILED:
+        return _COMPILED[key]
+    where = _cache_dir() if cache_dir is True else (cache_dir or None)
+    parsed = _parse(paths, where)
+    try:
+        modules = _Compiler(parsed, False).process()
+    except asn1tools.CompileError as exc:
+        raise CodecError(f"cannot compile ASN.1 ({', '.join(key)}): {exc}") from exc
+    _COMPILED[key] = modules
+    return modules

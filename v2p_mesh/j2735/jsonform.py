@@ -1,0 +1,127 @@
+"""The JSON form of a decoded MessageFrame, as ``v2p j2735 decode`` prints it.
+
+Field names and values are the standard's own (the asn1tools shape, J2735 units, open
+types decoded in place), made JSON-safe:
+
+* OCTET STRING and undecoded open types -> lowercase hex string (``"id": "4f435445"``);
+* BIT STRING -> ``{"hex": "0100", "bits": 13}`` (bits left-aligned in the hex octets);
+* CHOICE -> ``[name, value]`` (``"propulsion": ["human", "onFoot"]``);
+* ENUMERATED -> its name; INTEGER, BOOLEAN as themselves.
+
+``from_json`` reverses it, guided by the compiled ASN.1 types (so a hex string becomes
+bytes only where the schema says OCTET STRING).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from asn1tools.codecs import per, uper
+
+from v2p_mesh.errors import CodecError
+from v2p_mesh.j2735.codec import BSM_ID, J2735Codec
+
+
+def to_json(value: Any) -> Any:
+    """Plain JSON-able data from asn1tools-shaped data (no schema needed)."""
+    if isinstance(value, dict):
+        return {k: to_json(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [to_json(v) for v in value]
+    if isinstance(value, (bytes, bytearray)):
+        return bytes(value).hex()
+    if isinstance(value, tuple):
+        first, second = value
+        if isinstance(first, (bytes, bytearray)):
+            return {"hex": bytes(first).hex(), "bits": second}
+        return [first, to_json(second)]
+    return value
+
+
+def _hex(value: Any, path: str) -> bytes:
+    try:
+        return bytes.fromhex(value)
+    except (TypeError, ValueError):
+        raise CodecError(f"{path}: {value!r} is not a hex string") from None
+
+
+def from_json(asn_type: Any, value: Any, path: str) -> Any:
+    """asn1tools-shaped data for ``asn_type`` from its JSON form."""
+    if isinstance(asn_type, per.Recursive):
+        asn_type = asn_type._inner
+    if isinstance(asn_type, per.MembersType):
+        if not isinstance(value, dict):
+            raise CodecError(f"{path}: expected an object, got {value!r}")
+        members = {m.name: m for m in asn_type.root_members}
+        for addition in asn_type.additions or ():
+            if isinstance(addition, per.AdditionGroup):
+                members.update({m.name: m for m in addition.root_members})
+            else:
+                members[addition.name] = addition
+        out = {}
+        for key, item in value.items():
+            member = members.get(key)
+            if member is None:
+                raise CodecError(f"{path}: unknown field {key!r}")
+            out[key] = from_json(member, item, f"{path}.{key}")
+        return out
+    if isinstance(asn_type, per.ArrayType):
+        if not isinstance(value, list):
+            raise CodecError(f"{path}: expected a list, got {value!r}")
+        return [from_json(asn_type.element_type, v, f"{path}[{i}]") for i, v in enumerate(value)]
+    if isinstance(asn_type, per.Choice):
+        if not (isinstance(value, list) and len(value) == 2 and isinstance(value[0], str)):
+            raise CodecError(f"{path}: a CHOICE is [name, value], got {value!r}")
+        name, item = value
+        members = dict((m.name, m) for m in asn_type.root_index_to_member.values())
+        members.update((m.name, m) for m in (asn_type.additions_index_to_member or {}).values())
+        if name not in members:
+            raise CodecError(f"{path}: {name!r} is not one of {', '.join(members)}")
+        return (name, from_json(members[name], item, f"{path}.{name}"))
+    if isinstance(asn_type, per.BitString):
+        if not (
+            isinstance(value, dict)
+            and set(value) == {"hex", "bits"}
+            and isinstance(value["bits"], int)
+        ):
+            raise CodecError(f'{path}: a BIT STRING is {{"hex": ..., "bits": n}}, got {value!r}')
+        return (_hex(value["hex"], path), value["bits"])
+    if isinstance(asn_type, (per.OctetString, uper.OpenType, per.OpenType)):
+        return _hex(value, path)
+    return value
+
+
+def frame_to_json(frame: dict[str, Any]) -> dict[str, Any]:
+    return to_json(frame)
+
+
+def frame_from_json(codec: J2735Codec, obj: Any) -> dict[str, Any]:
+    """A ``decode_frame_dict``-shaped dict from the JSON form (values resolved by their ids)."""
+    if not isinstance(obj, dict) or "messageId" not in obj or "value" not in obj:
+        raise CodecError("MessageFrame: needs 'messageId' and 'value'")
+    msg_id, value = obj["messageId"], obj["value"]
+    asn_type = codec.message_asn_type(msg_id) if isinstance(msg_id, int) else None
+    if asn_type is None or isinstance(value, str):
+        return {"messageId": msg_id, "value": _hex(value, "MessageFrame.value")}
+    name = asn_type.name or "value"
+    parts = value.get("partII") if msg_id == BSM_ID and isinstance(value, dict) else None
+    if parts is not None:
+        value = {k: v for k, v in value.items() if k != "partII"}
+    out = from_json(asn_type, value, name)
+    if parts is not None:
+        if not isinstance(parts, list):
+            raise CodecError(f"{name}.partII: expected a list, got {parts!r}")
+        decoded = []
+        for i, part in enumerate(parts):
+            path = f"{name}.partII[{i}]"
+            if not isinstance(part, dict) or "partII-Id" not in part or "partII-Value" not in part:
+                raise CodecError(f"{path}: needs 'partII-Id' and 'partII-Value'")
+            pid, pval = part["partII-Id"], part["partII-Value"]
+            part_type = codec.part_ii_asn_type(pid) if isinstance(pid, int) else None
+            if part_type is None or isinstance(pval, str):
+                pval = _hex(pval, path + ".partII-Value")
+            else:
+                pval = from_json(part_type, pval, path + ".partII-Value")
+            decoded.append({"partII-Id": pid, "partII-Value": pval})
+        out["partII"] = decoded
+    return {"messageId": msg_id, "value": out}
