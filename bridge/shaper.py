@@ -66,6 +66,21 @@ class ShaperStats:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+def max_range_m(cfg: Any) -> float:
+    """The farthest distance at which the loudest sender, on its luckiest fade, is heard."""
+    from v2p_mesh import channel
+
+    if cfg.model == "disc":
+        return float(cfg.range_m)
+    budget = max(cfg.tx_power_vehicle_dbm, cfg.tx_power_phone_dbm) + channel.fading_cap_db(cfg) - channel.effective_sensitivity_dbm(cfg)
+    lo, hi = 1.0, 100_000.0
+    for _ in range(60):
+        mid = (lo * hi) ** 0.5
+        loss = float(np.asarray(channel.path_loss_db(np.array([mid]), cfg))[0])
+        lo, hi = (mid, hi) if loss < budget else (lo, mid)
+    return hi
+
+
 class Shaper:
     """The shaper's logic on a transport; ``step(now_ns)`` does one quantum of work."""
 
@@ -105,7 +120,6 @@ class Shaper:
         if self.cells is None:
             return None
         from v2p_mesh import geohash
-        from v2p_mesh.channel import max_range_m
 
         reach = max_range_m(self.cfg)
         out: set[str] = set()
@@ -227,7 +241,15 @@ class Shaper:
 
     def _schedule(self, res: Any) -> None:
         assert self.start_ns is not None
-        refs, rx, lat = res.delivered_ref, res.delivered_rx, res.delivered_latency_s
+        for ref in res.queue_dropped_ref:
+            self._frames.pop(int(ref), None)
+        refs = np.asarray(res.delivery_ref, dtype=np.int64)
+        rx = np.asarray(res.delivery_receiver, dtype=np.int64)
+        lat = np.asarray(res.delivery_latency_s, dtype=np.float64)
+        delivered = set(refs.tolist())
+        for ref in np.asarray(res.frame_ref).tolist():
+            if ref not in delivered:  # resolved, heard by nobody
+                self._frames.pop(int(ref), None)
         if len(refs) == 0:
             return
         order = np.argsort(refs, kind="stable")
@@ -243,26 +265,30 @@ class Shaper:
             heapq.heappush(self._pending, (due_ns, int(ref), part_rx))
 
     def _collect_cbp(self, res: Any) -> None:
-        for t_s, idx, frac in res.cbp:
-            cell = self._cell_of.get(int(idx))
-            if cell is not None and self.owns(cell):
-                self._cbp[cell].setdefault(float(t_s), {})[int(idx)] = float(frac)
+        if len(res.cbp_interval_start_s) == 0:
+            return
+        for idx, cell in self._cell_of.items():
+            if idx >= res.cbp.shape[1] or not self.owns(cell):
+                continue
+            for k, t_s in enumerate(res.cbp_interval_start_s.tolist()):
+                self._cbp[cell].setdefault(float(t_s), {})[idx] = float(res.cbp[k, idx])
 
     def _flush(self, now_ns: int) -> None:
         due: dict[str, list[tuple[int, np.ndarray]]] = defaultdict(list)
         horizon = now_ns + self.quantum_ns // 2
         while self._pending and self._pending[0][0] <= horizon:
             _due, ref, rx = heapq.heappop(self._pending)
+            if ref not in self._frames:
+                continue
             for cell, members in self._by_cell(rx).items():
                 due[cell].append((ref, members))
         cells = set(due) | set(self._cbp)
         for cell in cells:
             self._publish_cell(cell, due.get(cell, []), now_ns)
         self._cbp.clear()
-        live = {ref for _d, ref, _rx in self._pending}
-        for ref in [r for r in self._frames if r not in live and r < self._next_ref]:
-            if not any(ref == r for r, _m in due.get("", [])):
-                del self._frames[ref]
+        for items in due.values():
+            for ref, _members in items:
+                self._frames.pop(ref, None)
 
     def _by_cell(self, rx: np.ndarray) -> dict[str, list[int]]:
         out: dict[str, list[int]] = defaultdict(list)

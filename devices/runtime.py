@@ -46,6 +46,7 @@ class StepResult:
 class DeviceLogic(Protocol):
     device_id: str
     kind: str  # "vehicle" | "phone"
+    start_ns: int  # wall clock of tick 0
 
     def step(self, t_s: float, now_ns: int) -> StepResult: ...
 
@@ -155,6 +156,7 @@ class DeviceRuntime:
     # -- main loop ---------------------------------------------------------------------------
     def run(self, start_ns: int) -> None:
         self.clock = clock = TickClock(self.period_s, start_ns, self.phase_s)
+        self.logic.start_ns = start_ns
         me = self.logic.device_id
         kind = self.logic.kind
         seq = 0

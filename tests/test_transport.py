@@ -97,11 +97,11 @@ def test_tick_clock_is_drift_free_and_counts_misses() -> None:
 
 def test_path_history_chord_compression() -> None:
     b = PathHistoryBuilder(max_points=15, chord_error_m=1.0)
-    # a straight line keeps only the first point
+    # a straight line keeps a breadcrumb only every max_pending (20) points
     for i in range(50):
         b.add(Breadcrumb(i * 0.1, i * 1.0, 0.0, 0, 0, 10, 90))
     now = Breadcrumb(5.0, 50.0, 0.0, 0, 0, 10, 90)
-    assert len(b.points(now)) == 1
+    assert len(b.points(now)) == 3
     # a circle of radius 20 m needs a point every few metres
     b = PathHistoryBuilder(max_points=15, chord_error_m=1.0, max_distance_m=1000)
     for i in range(100):

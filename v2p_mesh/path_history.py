@@ -34,11 +34,12 @@ def _point_line_distance(px: float, py: float, ax: float, ay: float, bx: float, 
 
 class PathHistoryBuilder:
     def __init__(self, max_points: int = 15, chord_error_m: float = 1.0, max_distance_m: float = 200.0,
-                 max_age_s: float = 30.0) -> None:
+                 max_age_s: float = 30.0, max_pending: int = 20) -> None:
         self.max_points = max_points
         self.chord_error_m = chord_error_m
         self.max_distance_m = max_distance_m
         self.max_age_s = max_age_s
+        self.max_pending = max_pending
         self._kept: deque[Breadcrumb] = deque()
         self._since: list[Breadcrumb] = []  # raw points since the last kept breadcrumb
 
@@ -50,7 +51,8 @@ class PathHistoryBuilder:
         # would a chord from the anchor to the new point misrepresent any point since?
         worst = max((_point_line_distance(p.e_m, p.n_m, anchor.e_m, anchor.n_m, crumb.e_m, crumb.n_m)
                      for p in self._since), default=0.0)
-        if worst > self.chord_error_m and self._since:
+        if (worst > self.chord_error_m or len(self._since) >= self.max_pending) and self._since:
+            # a long straight run still gets a breadcrumb now and then, which bounds the work
             self._kept.appendleft(self._since[-1])
             self._since = [crumb]
         else:

@@ -1,0 +1,247 @@
+"""Coordinate frames: WGS84 geodetic, ECEF, local ENU and the paper's device frame.
+
+The paper keeps each device's real-time map in its own frame: WGS84 -> ECEF -> offset to
+the vehicle centre on the ground -> ENU -> rotated so the latest heading is the x axis
+(x forward, y to the left, z up). Every function here is closed form and vectorised:
+it takes scalars or numpy arrays (broadcast together) and returns floats for scalar
+inputs, arrays otherwise. Angles are degrees at the interface (``_deg``), metres inside.
+Headings are compass headings as in J2735: clockwise from north, 0 = north, 90 = east.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import msgspec
+import numpy as np
+import numpy.typing as npt
+
+ArrayLike = npt.ArrayLike
+FloatOrArray = Any  # float for scalar inputs, numpy.ndarray otherwise
+
+# WGS84 ellipsoid
+WGS84_A = 6378137.0
+WGS84_F = 1.0 / 298.257223563
+WGS84_B = WGS84_A * (1.0 - WGS84_F)
+WGS84_E2 = WGS84_F * (2.0 - WGS84_F)  # first eccentricity squared
+WGS84_EP2 = WGS84_E2 / (1.0 - WGS84_E2)  # second eccentricity squared
+
+__all__ = [
+    "WGS84_A",
+    "WGS84_B",
+    "WGS84_E2",
+    "WGS84_F",
+    "LocalFrame",
+    "device_to_enu",
+    "ecef_to_enu",
+    "ecef_to_geodetic",
+    "enu_to_device",
+    "enu_to_ecef",
+    "enu_to_geodetic",
+    "enu_velocity",
+    "geodetic_to_device",
+    "geodetic_to_ecef",
+    "geodetic_to_enu",
+    "heading_from_enu",
+    "meridian_radius_m",
+    "prime_vertical_radius_m",
+]
+
+
+def _arr(value: ArrayLike) -> np.ndarray:
+    return np.asarray(value, dtype=np.float64)
+
+
+def _out(*arrays: np.ndarray) -> tuple[FloatOrArray, ...]:
+    # scalars in, floats out: callers with one neighbour should not have to unpack 0-d arrays
+    return tuple(float(a) if a.ndim == 0 else a for a in arrays)
+
+
+def prime_vertical_radius_m(lat_deg: ArrayLike) -> FloatOrArray:
+    """Radius of curvature in the prime vertical, N(lat)."""
+    s = np.sin(np.radians(_arr(lat_deg)))
+    return _out(WGS84_A / np.sqrt(1.0 - WGS84_E2 * s * s))[0]
+
+
+def meridian_radius_m(lat_deg: ArrayLike) -> FloatOrArray:
+    """Radius of curvature of the meridian, M(lat): metres per radian of latitude."""
+    s = np.sin(np.radians(_arr(lat_deg)))
+    return _out(WGS84_A * (1.0 - WGS84_E2) / (1.0 - WGS84_E2 * s * s) ** 1.5)[0]
+
+
+def geodetic_to_ecef(
+    lat_deg: ArrayLike, lon_deg: ArrayLike, h_m: ArrayLike = 0.0
+) -> tuple[FloatOrArray, FloatOrArray, FloatOrArray]:
+    """WGS84 latitude, longitude (deg) and ellipsoidal height (m) to ECEF x, y, z (m)."""
+    lat = np.radians(_arr(lat_deg))
+    lon = np.radians(_arr(lon_deg))
+    h = _arr(h_m)
+    sin_lat, cos_lat = np.sin(lat), np.cos(lat)
+    n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * sin_lat * sin_lat)
+    x = (n + h) * cos_lat * np.cos(lon)
+    y = (n + h) * cos_lat * np.sin(lon)
+    z = (n * (1.0 - WGS84_E2) + h) * sin_lat
+    return _out(x, y, z)  # type: ignore[return-value]
+
+
+def ecef_to_geodetic(
+    x: ArrayLike, y: ArrayLike, z: ArrayLike
+) -> tuple[FloatOrArray, FloatOrArray, FloatOrArray]:
+    """ECEF x, y, z (m) to WGS84 latitude, longitude (deg) and height (m).
+
+    Bowring's iteration on the parametric latitude; three rounds reach far below a
+    millimetre for any point outside the Earth's core, poles included.
+    """
+    x, y, z = np.broadcast_arrays(_arr(x), _arr(y), _arr(z))
+    p = np.hypot(x, y)
+    lon = np.arctan2(y, x)
+    beta = np.arctan2(WGS84_A * z, WGS84_B * p)
+    lat = beta
+    for _ in range(3):
+        sb, cb = np.sin(beta), np.cos(beta)
+        lat = np.arctan2(z + WGS84_EP2 * WGS84_B * sb**3, p - WGS84_E2 * WGS84_A * cb**3)
+        beta = np.arctan2((1.0 - WGS84_F) * np.sin(lat), np.cos(lat))
+    sin_lat, cos_lat = np.sin(lat), np.cos(lat)
+    # this form of h stays well conditioned at the poles, unlike p / cos(lat) - N
+    h = p * cos_lat + z * sin_lat - WGS84_A * np.sqrt(1.0 - WGS84_E2 * sin_lat * sin_lat)
+    return _out(np.degrees(lat), np.degrees(lon), h)  # type: ignore[return-value]
+
+
+def _enu_basis(lat0_deg: ArrayLike, lon0_deg: ArrayLike) -> tuple[np.ndarray, ...]:
+    lat0 = np.radians(_arr(lat0_deg))
+    lon0 = np.radians(_arr(lon0_deg))
+    return np.sin(lat0), np.cos(lat0), np.sin(lon0), np.cos(lon0)
+
+
+def ecef_to_enu(
+    x: ArrayLike,
+    y: ArrayLike,
+    z: ArrayLike,
+    lat0_deg: ArrayLike,
+    lon0_deg: ArrayLike,
+    h0_m: ArrayLike = 0.0,
+) -> tuple[FloatOrArray, FloatOrArray, FloatOrArray]:
+    """ECEF point(s) to east, north, up (m) about the origin (lat0, lon0, h0)."""
+    x0, y0, z0 = geodetic_to_ecef(lat0_deg, lon0_deg, h0_m)
+    dx, dy, dz = _arr(x) - x0, _arr(y) - y0, _arr(z) - z0
+    sl, cl, so, co = _enu_basis(lat0_deg, lon0_deg)
+    e = -so * dx + co * dy
+    n = -sl * co * dx - sl * so * dy + cl * dz
+    u = cl * co * dx + cl * so * dy + sl * dz
+    return _out(e, n, u)  # type: ignore[return-value]
+
+
+def enu_to_ecef(
+    e: ArrayLike,
+    n: ArrayLike,
+    u: ArrayLike,
+    lat0_deg: ArrayLike,
+    lon0_deg: ArrayLike,
+    h0_m: ArrayLike = 0.0,
+) -> tuple[FloatOrArray, FloatOrArray, FloatOrArray]:
+    """East, north, up (m) about the origin (lat0, lon0, h0) to ECEF x, y, z (m)."""
+    x0, y0, z0 = geodetic_to_ecef(lat0_deg, lon0_deg, h0_m)
+    e, n, u = _arr(e), _arr(n), _arr(u)
+    sl, cl, so, co = _enu_basis(lat0_deg, lon0_deg)
+    dx = -so * e - sl * co * n + cl * co * u
+    dy = co * e - sl * so * n + cl * so * u
+    dz = cl * n + sl * u
+    return _out(_arr(x0) + dx, _arr(y0) + dy, _arr(z0) + dz)  # type: ignore[return-value]
+
+
+def geodetic_to_enu(
+    lat_deg: ArrayLike,
+    lon_deg: ArrayLike,
+    h_m: ArrayLike,
+    lat0_deg: ArrayLike,
+    lon0_deg: ArrayLike,
+    h0_m: ArrayLike = 0.0,
+) -> tuple[FloatOrArray, FloatOrArray, FloatOrArray]:
+    """WGS84 point(s) to east, north, up (m) about the origin (lat0, lon0, h0)."""
+    x, y, z = geodetic_to_ecef(lat_deg, lon_deg, h_m)
+    return ecef_to_enu(x, y, z, lat0_deg, lon0_deg, h0_m)
+
+
+def enu_to_geodetic(
+    e: ArrayLike,
+    n: ArrayLike,
+    u: ArrayLike,
+    lat0_deg: ArrayLike,
+    lon0_deg: ArrayLike,
+    h0_m: ArrayLike = 0.0,
+) -> tuple[FloatOrArray, FloatOrArray, FloatOrArray]:
+    """East, north, up (m) about the origin (lat0, lon0, h0) to WGS84 lat, lon (deg), h (m)."""
+    x, y, z = enu_to_ecef(e, n, u, lat0_deg, lon0_deg, h0_m)
+    return ecef_to_geodetic(x, y, z)
+
+
+def enu_to_device(
+    e: ArrayLike, n: ArrayLike, heading_deg: ArrayLike
+) -> tuple[FloatOrArray, FloatOrArray]:
+    """ENU offsets (m) from a device to the device frame: x along ``heading_deg``, y left."""
+    psi = np.radians(_arr(heading_deg))
+    e, n = _arr(e), _arr(n)
+    s, c = np.sin(psi), np.cos(psi)
+    # forward unit vector is (sin psi, cos psi) in (e, n); left is (-cos psi, sin psi)
+    return _out(e * s + n * c, -e * c + n * s)  # type: ignore[return-value]
+
+
+def device_to_enu(
+    x: ArrayLike, y: ArrayLike, heading_deg: ArrayLike
+) -> tuple[FloatOrArray, FloatOrArray]:
+    """Device-frame (x forward, y left, m) to ENU offsets (e, n) for a device heading."""
+    psi = np.radians(_arr(heading_deg))
+    x, y = _arr(x), _arr(y)
+    s, c = np.sin(psi), np.cos(psi)
+    return _out(x * s - y * c, x * c + y * s)  # type: ignore[return-value]
+
+
+def geodetic_to_device(
+    lat_deg: ArrayLike,
+    lon_deg: ArrayLike,
+    h_m: ArrayLike,
+    own_lat_deg: float,
+    own_lon_deg: float,
+    own_h_m: float,
+    own_heading_deg: float,
+) -> tuple[FloatOrArray, FloatOrArray]:
+    """WGS84 point(s) into the frame of a device at (own_lat, own_lon, own_h) heading
+    ``own_heading_deg``: the paper's chain WGS84 -> ECEF -> offset to own centre -> ENU ->
+    rotate. ``own_h_m`` is the ground under the device centre. Returns (x forward, y left)."""
+    e, n, _u = geodetic_to_enu(lat_deg, lon_deg, h_m, own_lat_deg, own_lon_deg, own_h_m)
+    return enu_to_device(e, n, own_heading_deg)
+
+
+def heading_from_enu(de: ArrayLike, dn: ArrayLike) -> FloatOrArray:
+    """Compass heading (deg in [0, 360)) of a displacement or velocity (de, dn)."""
+    h = np.mod(np.degrees(np.arctan2(_arr(de), _arr(dn))), 360.0)
+    # mod can return exactly 360.0 for tiny negative angles
+    h = np.where(h >= 360.0, 0.0, h)
+    return _out(h)[0]
+
+
+def enu_velocity(speed_mps: ArrayLike, heading_deg: ArrayLike) -> tuple[FloatOrArray, FloatOrArray]:
+    """East and north velocity components (m/s) of a speed along a compass heading."""
+    psi = np.radians(_arr(heading_deg))
+    v = _arr(speed_mps)
+    return _out(v * np.sin(psi), v * np.cos(psi))  # type: ignore[return-value]
+
+
+class LocalFrame(msgspec.Struct, frozen=True):
+    """A scenario's local tangent plane: ENU about (lat0_deg, lon0_deg, h0_m)."""
+
+    lat0_deg: float
+    lon0_deg: float
+    h0_m: float = 0.0
+
+    def to_enu(
+        self, lat_deg: ArrayLike, lon_deg: ArrayLike, h_m: ArrayLike = 0.0
+    ) -> tuple[FloatOrArray, FloatOrArray, FloatOrArray]:
+        """WGS84 -> (e, n, u) in this frame."""
+        return geodetic_to_enu(lat_deg, lon_deg, h_m, self.lat0_deg, self.lon0_deg, self.h0_m)
+
+    def to_geodetic(
+        self, e_m: ArrayLike, n_m: ArrayLike, u_m: ArrayLike = 0.0
+    ) -> tuple[FloatOrArray, FloatOrArray, FloatOrArray]:
+        """(e, n, u) in this frame -> WGS84 (lat_deg, lon_deg, h_m)."""
+        return enu_to_geodetic(e_m, n_m, u_m, self.lat0_deg, self.lon0_deg, self.h0_m)
