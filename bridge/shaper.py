@@ -208,7 +208,7 @@ class Shaper:
                 dev, KIND_CODES.get(h.kind, 1), pk.msg_id, h.t_ns, s.payload,
                 pk.lat_deg if pk.lat_deg is not None else float("nan"),
                 pk.lon_deg if pk.lon_deg is not None else float("nan"),
-                pk.speed if pk.speed is not None else float("nan"),
+                pk.speed_mps if pk.speed_mps is not None else float("nan"),
                 pk.heading_deg if pk.heading_deg is not None else float("nan"),
             )
             txs.append(Tx(sender=idx, t_ready_s=t_ready, mpdu_bytes=int(mpdu_bytes(len(s.payload), self.cfg)),
@@ -232,12 +232,21 @@ class Shaper:
         until_s = max(self._last_until_s, (now_ns - self.hold_ns - self.start_ns) / 1e9)
         res = self.air.resolve(txs, until_s)
         self._last_until_s = until_s
-        self.metrics.add(res, self._kinds)
+        self.metrics.add(res, self._kinds, self._ids, receivers=self._owned_mask(res.n_devices))
         self._schedule(res)
         self._collect_cbp(res)
         self._flush(now_ns)
         self.stats.busy_s += time.perf_counter() - t0
         self.stats.loops += 1
+
+    def _owned_mask(self, n: int) -> np.ndarray | None:
+        if self.cells is None:
+            return None
+        mask = np.zeros(n, dtype=bool)
+        for idx, cell in self._cell_of.items():
+            if idx < n and self.owns(cell):
+                mask[idx] = True
+        return mask
 
     def _schedule(self, res: Any) -> None:
         assert self.start_ns is not None
@@ -361,7 +370,7 @@ class Shaper:
     def finish(self, out_dir: Path) -> dict[str, Any]:
         chan_dir = out_dir / "channel"
         chan_dir.mkdir(parents=True, exist_ok=True)
-        state = self.metrics.to_dict()
+        state = self.metrics.to_state()
         summary = {
             "name": self.name,
             "cells": sorted(self.cells) if self.cells is not None else None,

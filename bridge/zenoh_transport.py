@@ -9,8 +9,10 @@ periodic traffic so one stalled subscriber cannot stall the others.
 
 from __future__ import annotations
 
+import collections
 import json
 import os
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -95,17 +97,39 @@ def open_session(conf: Any, what: str) -> Any:
 
 
 class ZenohSubscription:
-    def __init__(self, session: Any, key_expr: str, capacity: int) -> None:
+    """Samples queue up in a bounded ring (the oldest is dropped when the owner falls
+    behind, instead of blocking zenoh's receive path, which would stall every other
+    subscriber of the session). With ``timestamped`` a direct callback stamps each sample
+    with its arrival time, so latency is measured when the bytes arrive, not when the
+    device's 10 Hz loop gets round to them."""
+
+    def __init__(self, session: Any, key_expr: str, capacity: int, timestamped: bool = False) -> None:
         import zenoh
 
         self.key_expr = key_expr
-        # A ring drops the oldest sample when the owner falls behind instead of blocking
-        # zenoh's receive path (which would stall every other subscriber of the session).
-        self._sub = session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity))
         self._closed = False
+        self._ring: collections.deque[Sample] | None = None
+        if timestamped:
+            ring: collections.deque[Sample] = collections.deque(maxlen=capacity)
+            self._ring = ring
+            now = time.time_ns
+
+            def on_sample(s: Any) -> None:
+                att = s.attachment
+                ring.append(Sample(str(s.key_expr), s.payload.to_bytes(),
+                                   att.to_bytes() if att is not None else None, now()))
+
+            self._sub = session.declare_subscriber(key_expr, zenoh.handlers.Callback(on_sample, indirect=False))
+        else:
+            self._sub = session.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity))
 
     def drain(self, limit: int = 1_000_000) -> list[Sample]:
         out: list[Sample] = []
+        if self._ring is not None:
+            ring = self._ring
+            while ring and len(out) < limit:
+                out.append(ring.popleft())
+            return out
         sub = self._sub
         while len(out) < limit:
             s = sub.try_recv()
@@ -116,8 +140,6 @@ class ZenohSubscription:
         return out
 
     def recv(self, timeout_s: float) -> Sample | None:
-        import time
-
         deadline = time.monotonic() + timeout_s
         while True:
             got = self.drain(1)
@@ -165,8 +187,8 @@ class ZenohTransport:
         else:
             pub.put(payload, attachment=attachment)
 
-    def subscribe(self, key_expr: str, capacity: int = 10_000) -> ZenohSubscription:
-        sub = ZenohSubscription(self.session, key_expr, capacity)
+    def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False) -> ZenohSubscription:
+        sub = ZenohSubscription(self.session, key_expr, capacity, timestamped)
         self._subs.append(sub)
         return sub
 

@@ -73,10 +73,10 @@ def build_report(scenario: Any, out: Path, events: list[dict[str, Any]], pss_sam
     if shapers:
         from v2p_mesh.channel_metrics import ChannelMetrics
 
-        merged = ChannelMetrics.from_dict(shapers[0]["metrics"])
+        merged = ChannelMetrics.from_state(scenario.channel, shapers[0]["metrics"])
         for s in shapers[1:]:
-            merged.merge(ChannelMetrics.from_dict(s["metrics"]))
-        report["channel"] = merged.write(out, plots=plots)
+            merged.merge(ChannelMetrics.from_state(scenario.channel, s["metrics"]))
+        report["channel"] = merged.write(out)
     report["warnings"] = warning_items(all_events)
     try:
         from deploy.safety_report import safety_section

@@ -203,6 +203,11 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
                     v = pss_mb(p.pid)
                     if v is not None:
                         pss_samples[spec.id] = v
+            for svc in services:
+                if not svc.alive():
+                    log = svc.log_path.read_text(errors="replace").strip().splitlines()
+                    raise TransportError(f"{svc.name} stopped during the run: {log[-1] if log else 'no output'} "
+                                         f"(log: {svc.log_path})")
             t = max(0.0, (time.time_ns() - start_ns) / 1e9)
             alive = sum(1 for p in procs if p.is_alive())
             progress.update(f"t={min(t, scenario.duration_s):6.1f}/{scenario.duration_s:g} s  "

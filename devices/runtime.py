@@ -129,15 +129,15 @@ class DeviceRuntime:
             return
         old = self._rx_sub
         key = keys.rx_cell_key(cell) if self.delivery_mode == "cell" else keys.rx_key(cell, self.logic.device_id)
-        self._rx_sub = self.transport.subscribe(key, capacity=4096)
+        self._rx_sub = self.transport.subscribe(key, capacity=4096, timestamped=True)
         self._rx_cell = cell
         if old is not None:
             # keep the old one until the new one exists so a cell change loses nothing
             for s in old.drain():
-                self._handle_delivery(s.payload)
+                self._handle_delivery(s.payload, s.recv_ns)
             old.close()
 
-    def _handle_delivery(self, payload: bytes) -> None:
+    def _handle_delivery(self, payload: bytes, recv_ns: int) -> None:
         try:
             d = decode_delivery(payload)
         except V2PError:
@@ -146,12 +146,12 @@ class DeviceRuntime:
         got, self._row_hint = for_receiver(d, self.logic.device_id, self._row_hint)
         if got is not None:
             self.deliveries += 1
-            self.logic.on_delivery(got, time.time_ns())
+            self.logic.on_delivery(got, recv_ns or time.time_ns())
 
     def _drain(self) -> None:
         if self._rx_sub is not None:
             for s in self._rx_sub.drain():
-                self._handle_delivery(s.payload)
+                self._handle_delivery(s.payload, s.recv_ns)
 
     # -- main loop ---------------------------------------------------------------------------
     def run(self, start_ns: int) -> None:

@@ -42,7 +42,7 @@ class ChannelConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     mpdu_bytes: int | None = None  # fixed MPDU size overriding the computed one
     base_latency_ms: float = 0.0
     jitter_ms: float = 0.0
-    quantum_ms: float = 10.0  # shaper delivery batching quantum
+    quantum_ms: float = 5.0  # shaper delivery batching quantum
     # "cell": one delivery per cell and quantum, a bit mask row per receiver (bounded message
     # rate at hundreds of receivers); "receiver": one delivery per receiver and quantum
     delivery: str = "cell"

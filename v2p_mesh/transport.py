@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import collections
 import threading
+import time
 from collections.abc import Iterator
 from typing import NamedTuple, Protocol
 
@@ -18,6 +19,7 @@ class Sample(NamedTuple):
     key: str
     payload: bytes
     attachment: bytes | None
+    recv_ns: int = 0  # wall clock when it reached this process (0 = not recorded)
 
 
 class Subscription(Protocol):
@@ -31,7 +33,7 @@ class Subscription(Protocol):
 class Transport(Protocol):
     def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None: ...
 
-    def subscribe(self, key_expr: str, capacity: int = 10_000) -> Subscription: ...
+    def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False) -> Subscription: ...
 
     def close(self) -> None: ...
 
@@ -95,14 +97,14 @@ class MemoryTransport:
         self.closed = False
 
     def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
-        sample = Sample(key, bytes(payload), None if attachment is None else bytes(attachment))
+        sample = Sample(key, bytes(payload), None if attachment is None else bytes(attachment), time.time_ns())
         with self._lock:
             subs = list(self._subs)
         for sub in subs:
             if key_matches(sub.key_expr, key):
                 sub._offer(sample)
 
-    def subscribe(self, key_expr: str, capacity: int = 10_000) -> _MemorySubscription:
+    def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False) -> _MemorySubscription:
         sub = _MemorySubscription(self, key_expr, capacity)
         with self._lock:
             self._subs.append(sub)
