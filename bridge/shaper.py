@@ -12,7 +12,6 @@ bytes delivered are the bytes sent. Several shapers can split the cells between 
 from __future__ import annotations
 
 import argparse
-import heapq
 import json
 import signal
 import sys
@@ -105,12 +104,19 @@ class Shaper:
         self._last_until_s = 0.0
         self._next_ref = 0
         self._frames: dict[int, FrameRec] = {}
-        self._pending: list[tuple[int, int, np.ndarray]] = []  # (due_ns, ref, receiver indices)
+        # pairs waiting for their delivery time: frame ref, receiver index, due (wall ns)
+        self._p_ref = np.zeros(0, dtype=np.int64)
+        self._p_rx = np.zeros(0, dtype=np.int64)
+        self._p_due = np.zeros(0, dtype=np.int64)
+        self._cbp_pending: list[tuple[float, np.ndarray]] = []
+        self._roster_dirty = True
+        self._cells_list: list[str] = []
+        self._dev_cell = np.full(1, -1, dtype=np.int64)
+        self._dev_row = np.full(1, -1, dtype=np.int64)
         self._ids: list[str] = []  # device index -> id
         self._kinds: list[str] = []
         self._cell_of: dict[int, str] = {}
-        self._rows: dict[str, list[str]] = {}
-        self._cbp: dict[str, dict[float, dict[int, float]]] = defaultdict(dict)
+        self._rows: dict[str, list[int]] = {}  # owned cell -> device indices in row order
         self._subs = self._subscribe()
         self._ctl = transport.subscribe(keys.control_key(run_id), capacity=64)
         self.stopped = False
@@ -154,6 +160,11 @@ class Shaper:
         self._kinds[idx] = kind
         return idx
 
+    def _set_cell(self, idx: int, cell: str) -> None:
+        if self._cell_of.get(idx) != cell:
+            self._cell_of[idx] = cell
+            self._roster_dirty = True
+
     def poll_control(self) -> None:
         for s in self._ctl.drain():
             try:
@@ -182,7 +193,7 @@ class Shaper:
                     continue
                 idx = self._device(parts[3], p.kind)
                 self.air.set_position(idx, p.e_m, p.n_m)
-                self._cell_of[idx] = parts[2]
+                self._set_cell(idx, parts[2])
                 self.stats.presence += 1
                 continue
             if len(parts) != 5 or s.attachment is None:
@@ -197,7 +208,7 @@ class Shaper:
                 continue
             idx = self._device(dev, h.kind)
             self.air.set_position(idx, h.e_m, h.n_m)
-            self._cell_of[idx] = cell
+            self._set_cell(idx, cell)
             t_ready = (h.t_ns - self.start_ns) / 1e9
             if t_ready < self._last_until_s:
                 self.stats.tx_late += 1
@@ -242,91 +253,103 @@ class Shaper:
     def _owned_mask(self, n: int) -> np.ndarray | None:
         if self.cells is None:
             return None
-        mask = np.zeros(n, dtype=bool)
+        self._ensure_roster()
+        return self._dev_cell[:n] >= 0
+
+    # -- who receives where: rows of each owned cell, kept stable between deliveries -------
+    def _ensure_roster(self) -> None:
+        if not self._roster_dirty:
+            return
+        self._roster_dirty = False
+        n = len(self._ids)
+        self._dev_cell = np.full(max(n, 1), -1, dtype=np.int64)
+        self._dev_row = np.full(max(n, 1), -1, dtype=np.int64)
+        members: dict[str, set[int]] = defaultdict(set)
         for idx, cell in self._cell_of.items():
-            if idx < n and self.owns(cell):
-                mask[idx] = True
-        return mask
+            if self.owns(cell):
+                members[cell].add(idx)
+        self._cells_list = sorted(members)
+        rows: dict[str, list[int]] = {}
+        for code, cell in enumerate(self._cells_list):
+            keep = [i for i in self._rows.get(cell, []) if i in members[cell]]
+            kept = set(keep)
+            keep.extend(sorted(members[cell] - kept))
+            rows[cell] = keep
+            self._dev_cell[keep] = code
+            self._dev_row[keep] = np.arange(len(keep))
+        self._rows = rows
 
     def _schedule(self, res: Any) -> None:
-        assert self.start_ns is not None
+        """Queue every received (frame, receiver) pair for delivery at t_tx + latency."""
         for ref in res.queue_dropped_ref:
             self._frames.pop(int(ref), None)
         refs = np.asarray(res.delivery_ref, dtype=np.int64)
-        rx = np.asarray(res.delivery_receiver, dtype=np.int64)
-        lat = np.asarray(res.delivery_latency_s, dtype=np.float64)
-        delivered = set(refs.tolist())
+        delivered = set(np.unique(refs).tolist()) if len(refs) else set()
         for ref in np.asarray(res.frame_ref).tolist():
             if ref not in delivered:  # resolved, heard by nobody
                 self._frames.pop(int(ref), None)
         if len(refs) == 0:
             return
+        rx = np.asarray(res.delivery_receiver, dtype=np.int64)
+        lat = np.asarray(res.delivery_latency_s, dtype=np.float64)
         order = np.argsort(refs, kind="stable")
         refs, rx, lat = refs[order], rx[order], lat[order]
-        bounds = np.flatnonzero(np.diff(refs)) + 1
-        for part_rx, part_lat, ref in zip(np.split(rx, bounds), np.split(lat, bounds), refs[np.r_[0, bounds]]):
-            rec = self._frames.get(int(ref))
-            if rec is None:
-                continue
-            latency = float(part_lat.min())
-            rec.latency_us = int(latency * 1e6)
-            due_ns = rec.t_tx_ns + int(latency * 1e9)
-            heapq.heappush(self._pending, (due_ns, int(ref), part_rx))
+        starts = np.r_[0, np.flatnonzero(np.diff(refs)) + 1]
+        frame_lat = np.minimum.reduceat(lat, starts)
+        t_tx = np.empty(len(starts), dtype=np.int64)
+        for k, (ref, fl) in enumerate(zip(refs[starts].tolist(), frame_lat.tolist(), strict=False)):
+            rec = self._frames[ref]
+            rec.latency_us = int(fl * 1e6)
+            t_tx[k] = rec.t_tx_ns
+        due = np.repeat(t_tx, np.diff(np.r_[starts, len(refs)])) + (lat * 1e9).astype(np.int64)
+        self._p_ref = np.concatenate([self._p_ref, refs])
+        self._p_rx = np.concatenate([self._p_rx, rx])
+        self._p_due = np.concatenate([self._p_due, due])
 
     def _collect_cbp(self, res: Any) -> None:
-        if len(res.cbp_interval_start_s) == 0:
-            return
-        for idx, cell in self._cell_of.items():
-            if idx >= res.cbp.shape[1] or not self.owns(cell):
-                continue
-            for k, t_s in enumerate(res.cbp_interval_start_s.tolist()):
-                self._cbp[cell].setdefault(float(t_s), {})[idx] = float(res.cbp[k, idx])
+        for k, t_s in enumerate(np.asarray(res.cbp_interval_start_s).tolist()):
+            self._cbp_pending.append((float(t_s), np.asarray(res.cbp[k], dtype=np.float32)))
 
     def _flush(self, now_ns: int) -> None:
-        due: dict[str, list[tuple[int, np.ndarray]]] = defaultdict(list)
         horizon = now_ns + self.quantum_ns // 2
-        while self._pending and self._pending[0][0] <= horizon:
-            _due, ref, rx = heapq.heappop(self._pending)
-            if ref not in self._frames:
-                continue
-            for cell, members in self._by_cell(rx).items():
-                due[cell].append((ref, members))
-        cells = set(due) | set(self._cbp)
-        for cell in cells:
-            self._publish_cell(cell, due.get(cell, []), now_ns)
-        self._cbp.clear()
-        for items in due.values():
-            for ref, _members in items:
+        sel = self._p_due <= horizon
+        cbp = self._cbp_pending
+        if not sel.any() and not cbp:
+            return
+        refs, rx = self._p_ref[sel], self._p_rx[sel]
+        keep = ~sel
+        self._p_ref, self._p_rx, self._p_due = self._p_ref[keep], self._p_rx[keep], self._p_due[keep]
+        self._cbp_pending = []
+        self._ensure_roster()
+        n_dev = len(self._dev_cell)
+        ok = rx < n_dev
+        refs, rx = refs[ok], rx[ok]
+        codes = self._dev_cell[rx]
+        owned = codes >= 0
+        refs, rx, codes = refs[owned], rx[owned], codes[owned]
+        cells_with_cbp = range(len(self._cells_list)) if cbp else []
+        for code in sorted(set(np.unique(codes).tolist()) | set(cells_with_cbp)):
+            part = codes == code
+            self._publish_cell(self._cells_list[code], refs[part], rx[part], cbp, now_ns)
+        still = set(np.unique(self._p_ref).tolist())
+        for ref in np.unique(refs).tolist():
+            if ref not in still:
                 self._frames.pop(ref, None)
 
-    def _by_cell(self, rx: np.ndarray) -> dict[str, list[int]]:
-        out: dict[str, list[int]] = defaultdict(list)
-        for i in rx.tolist():
-            cell = self._cell_of.get(i)
-            if cell is not None and self.owns(cell):
-                out[cell].append(i)
-        return out
-
-    def _rows_for(self, cell: str) -> list[str]:
-        present = {self._ids[i] for i, c in self._cell_of.items() if c == cell}
-        rows = [r for r in self._rows.get(cell, []) if r in present]
-        known = set(rows)
-        rows.extend(sorted(present - known))
-        self._rows[cell] = rows
-        return rows
-
-    def _publish_cell(self, cell: str, items: list[tuple[int, list[int]]], now_ns: int) -> None:
-        rows = self._rows_for(cell)
-        if not rows:
+    def _publish_cell(self, cell: str, refs: np.ndarray, rx: np.ndarray,
+                      cbp: list[tuple[float, np.ndarray]], now_ns: int) -> None:
+        row_idx = self._rows.get(cell, [])
+        if not row_idx:
             return
-        row_of = {dev: k for k, dev in enumerate(rows)}
+        rows = [self._ids[i] for i in row_idx]
+        uniq, col = np.unique(refs, return_inverse=True)
+        uniq_list = [r for r in uniq.tolist()]
+        meta = np.zeros(len(uniq_list), dtype=FRAME_DTYPE)
         senders: list[str] = []
         sender_idx: dict[str, int] = {}
-        meta = np.zeros(len(items), dtype=FRAME_DTYPE)
         chunks: list[bytes] = []
         offset = 0
-        mask = np.zeros((len(rows), len(items)), dtype=bool)
-        for j, (ref, members) in enumerate(items):
+        for j, ref in enumerate(uniq_list):
             rec = self._frames[ref]
             si = sender_idx.get(rec.sender_id)
             if si is None:
@@ -336,21 +359,17 @@ class Shaper:
                        rec.speed_mps, rec.heading_deg, offset, len(rec.frame))
             chunks.append(rec.frame)
             offset += len(rec.frame)
-            for i in members:
-                k = row_of.get(self._ids[i])
-                if k is not None:
-                    mask[k, j] = True
-        cbp_t: list[float] = []
+        mask = np.zeros((len(rows), len(uniq_list)), dtype=bool)
+        if len(refs):
+            mask[self._dev_row[rx], col] = True
+        cbp_t = [t for t, _row in cbp]
         cbp_tab = None
-        if cell in self._cbp:
-            table = self._cbp[cell]
-            cbp_t = sorted(table)
-            cbp_tab = np.full((len(cbp_t), len(rows)), np.nan, dtype=np.float32)
-            for a, t in enumerate(cbp_t):
-                for idx, frac in table[t].items():
-                    k = row_of.get(self._ids[idx])
-                    if k is not None:
-                        cbp_tab[a, k] = frac
+        if cbp:
+            ridx = np.asarray(row_idx)
+            cbp_tab = np.full((len(cbp), len(rows)), np.nan, dtype=np.float32)
+            for a, (_t, vals) in enumerate(cbp):
+                ok = ridx < len(vals)
+                cbp_tab[a, ok] = vals[ridx[ok]]
         frames = b"".join(chunks)
         if self.cfg.delivery == "cell":
             payload = build_delivery(self.name, now_ns, rows, senders, meta, frames, mask, cbp_t, cbp_tab)
@@ -358,7 +377,7 @@ class Shaper:
             self.stats.deliveries_published += 1
         else:
             for k, dev in enumerate(rows):
-                if not mask[k].any() and not cbp_t:
+                if not cbp_t and not mask[k].any():
                     continue
                 payload = build_delivery(self.name, now_ns, [dev], senders, meta, frames, mask[k : k + 1],
                                          cbp_t, None if cbp_tab is None else cbp_tab[:, k : k + 1])

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
-import os
 import signal
 import sys
 import time
@@ -199,7 +198,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
                     n_warn += 1
                     progress.line(format_warning(ev))
             if not pss_samples and time.time_ns() >= pss_at:
-                for spec, p in zip(devices, procs):
+                for spec, p in zip(devices, procs, strict=False):
                     v = pss_mb(p.pid)
                     if v is not None:
                         pss_samples[spec.id] = v

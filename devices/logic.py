@@ -40,7 +40,14 @@ from v2p_mesh.j2735 import (
     VehicleSize,
     default_codec,
 )
-from v2p_mesh.mobility import GpsNoise, Kinematics, device_rng, has_gps_fix, sensor_reading, state_at
+from v2p_mesh.mobility import (
+    GpsNoise,
+    Kinematics,
+    device_rng,
+    has_gps_fix,
+    sensor_reading,
+    state_at,
+)
 from v2p_mesh.observation import Observation
 from v2p_mesh.path_history import Breadcrumb, PathHistoryBuilder
 
@@ -187,23 +194,35 @@ class _DeviceLogic:
         return Breadcrumb(t_s, float(e), float(n), lat, lon, kin.speed_mps, heading)
 
     # -- receive ---------------------------------------------------------------------------------
-    def on_delivery(self, got: Received, now_ns: int) -> None:
-        meta = got.meta
-        if got.cbp:
+    def on_deliveries(self, batch: list[tuple[Received, int]]) -> None:
+        """What arrived since the last tick; ``recv_ns`` is each delivery's arrival time."""
+        metas = []
+        recv = []
+        for got, recv_ns in batch:
             for t, frac in got.cbp:
                 if frac == frac:  # not nan
                     self.cbp_latest = frac
                     self.cbp_series.append((t, frac))
-        if len(meta) == 0:
+            if len(got.meta):
+                metas.append(got.meta)
+                recv.append(np.full(len(got.meta), recv_ns, dtype=np.int64))
+        if not metas:
             return
-        self.latency.add((now_ns - meta["t_tx_ns"]) / 1e9)
+        meta = np.concatenate(metas) if len(metas) > 1 else metas[0]
+        recv_ns = np.concatenate(recv) if len(recv) > 1 else recv[0]
+        self.latency.add((recv_ns - meta["t_tx_ns"]) / 1e9)
         self.model_latency.add(meta["model_latency_us"] / 1e6)
-        is_bsm = meta["msg_id"] == BSM_ID
-        n_bsm = int(is_bsm.sum())
+        n_bsm = int(np.count_nonzero(meta["msg_id"] == BSM_ID))
         self.frames_received[BSM_ID] += n_bsm
         self.frames_received[PSM_ID] += len(meta) - n_bsm
-        for i in np.flatnonzero(self._wanted(meta)):
-            self._decode(got, int(i))
+        self._heard(meta, batch, int(recv_ns[-1]))
+        for got, _recv_ns in batch:
+            if len(got.meta):
+                for i in np.flatnonzero(self._wanted(got.meta)).tolist():
+                    self._decode(got, i)
+
+    def _heard(self, meta: np.ndarray, batch: list[tuple[Received, int]], now_ns: int) -> None:
+        """Bookkeeping on every heard frame (numpy rows; nothing decoded)."""
 
     def _wanted(self, meta: np.ndarray) -> np.ndarray:
         return meta["msg_id"] == BSM_ID
@@ -379,14 +398,16 @@ class PhoneLogic(_DeviceLogic):
         loss = float(np.asarray(path_loss_db(np.array([max(range_m, 1.0)]), cfg))[0])
         return min(cfg.tx_power_phone_dbm, cfg.sensitivity_dbm + loss + 3.0)
 
-    def on_delivery(self, got: Received, now_ns: int) -> None:
-        super().on_delivery(got, now_ns)
-        if self.policy_name in ("paper", "j2945") and len(got.meta):
-            meta = got.meta
-            psm = np.flatnonzero(meta["msg_id"] == PSM_ID)
-            t = (now_ns - self.start_ns) / 1e9
-            for i in psm.tolist():
-                row = meta[i]
+    def _heard(self, meta: np.ndarray, batch: list[tuple[Received, int]], now_ns: int) -> None:
+        if self.policy_name not in ("paper", "j2945"):
+            return
+        t = (now_ns - self.start_ns) / 1e9
+        for got, _recv in batch:
+            m = got.meta
+            if not len(m):
+                continue
+            for i in np.flatnonzero(m["msg_id"] == PSM_ID).tolist():
+                row = m[i]
                 self._vru_rows[got.sender(i)] = (float(row["lat_deg"]), float(row["lon_deg"]),
                                                  float(row["speed_mps"]), float(row["heading_deg"]), t)
 

@@ -7,6 +7,7 @@ Started by ``v2p run`` through a forkserver (``device_entry``) or by hand as
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,15 +24,26 @@ class DeviceArgs(msgspec.Struct, frozen=True):
     run_id: str
     out_dir: str
     start_timeout_s: float = 120.0
+    # the router and the shaper are the mesh and the air every device depends on: when the
+    # machine is saturated they get the CPU first, and devices show it as tick misses
+    nice: int = 5
 
 
 def run_device(args: DeviceArgs) -> int:
     from bridge.zenoh_transport import ZenohTransport
     from devices.logic import make_logic
-    from devices.runtime import DeviceRuntime, install_signal_handlers, phase_for, pss_mb, write_stats
+    from devices.runtime import (
+        DeviceRuntime,
+        install_signal_handlers,
+        phase_for,
+        pss_mb,
+        write_stats,
+    )
     from v2p_mesh import keys
     from v2p_mesh.scenario import load_resolved
 
+    if args.nice:
+        os.nice(args.nice)
     scenario = load_resolved(Path(args.scenario_json))
     index, spec = scenario.find_device(args.device_id)
     logic = make_logic(scenario, spec, index)

@@ -22,7 +22,15 @@ import msgspec
 
 from devices.clock import TickClock
 from v2p_mesh import keys
-from v2p_mesh.delivery import Presence, Received, TxHeader, decode_delivery, encode_presence, encode_tx_header, for_receiver
+from v2p_mesh.delivery import (
+    Presence,
+    Received,
+    TxHeader,
+    decode_delivery,
+    encode_presence,
+    encode_tx_header,
+    for_receiver,
+)
 from v2p_mesh.errors import V2PError
 from v2p_mesh.transport import Transport
 
@@ -50,7 +58,7 @@ class DeviceLogic(Protocol):
 
     def step(self, t_s: float, now_ns: int) -> StepResult: ...
 
-    def on_delivery(self, received: Received, now_ns: int) -> None: ...
+    def on_deliveries(self, batch: list[tuple[Received, int]]) -> None: ...
 
     def stats(self) -> dict[str, Any]: ...
 
@@ -133,25 +141,29 @@ class DeviceRuntime:
         self._rx_cell = cell
         if old is not None:
             # keep the old one until the new one exists so a cell change loses nothing
-            for s in old.drain():
-                self._handle_delivery(s.payload, s.recv_ns)
+            self._drain_sub(old)
             old.close()
 
-    def _handle_delivery(self, payload: bytes, recv_ns: int) -> None:
-        try:
-            d = decode_delivery(payload)
-        except V2PError:
-            self.decode_errors += 1
-            return
-        got, self._row_hint = for_receiver(d, self.logic.device_id, self._row_hint)
-        if got is not None:
-            self.deliveries += 1
-            self.logic.on_delivery(got, recv_ns or time.time_ns())
+    def _drain_sub(self, sub: Any) -> None:
+        """Everything that arrived since the last tick, handed over as one batch (numpy work
+        per tick instead of per delivery)."""
+        batch: list[tuple[Received, int]] = []
+        for s in sub.drain():
+            try:
+                d = decode_delivery(s.payload)
+            except V2PError:
+                self.decode_errors += 1
+                continue
+            got, self._row_hint = for_receiver(d, self.logic.device_id, self._row_hint)
+            if got is not None:
+                self.deliveries += 1
+                batch.append((got, s.recv_ns or time.time_ns()))
+        if batch:
+            self.logic.on_deliveries(batch)
 
     def _drain(self) -> None:
         if self._rx_sub is not None:
-            for s in self._rx_sub.drain():
-                self._handle_delivery(s.payload, s.recv_ns)
+            self._drain_sub(self._rx_sub)
 
     # -- main loop ---------------------------------------------------------------------------
     def run(self, start_ns: int) -> None:

@@ -10,6 +10,8 @@ Headings are compass headings as in J2735: clockwise from north, 0 = north, 90 =
 
 from __future__ import annotations
 
+import math
+
 from typing import Any
 
 import msgspec
@@ -69,10 +71,20 @@ def meridian_radius_m(lat_deg: ArrayLike) -> FloatOrArray:
     return _out(WGS84_A * (1.0 - WGS84_E2) / (1.0 - WGS84_E2 * s * s) ** 1.5)[0]
 
 
+def _scalars(*values: object) -> bool:
+    # one point per call is the device processes' common case: math beats numpy's per-call cost
+    return all(isinstance(v, (float, int)) for v in values)
+
+
 def geodetic_to_ecef(
     lat_deg: ArrayLike, lon_deg: ArrayLike, h_m: ArrayLike = 0.0
 ) -> tuple[FloatOrArray, FloatOrArray, FloatOrArray]:
     """WGS84 latitude, longitude (deg) and ellipsoidal height (m) to ECEF x, y, z (m)."""
+    if _scalars(lat_deg, lon_deg, h_m):
+        la, lo, hh = math.radians(lat_deg), math.radians(lon_deg), float(h_m)  # type: ignore[arg-type]
+        sla, cla = math.sin(la), math.cos(la)
+        nn = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sla * sla)
+        return ((nn + hh) * cla * math.cos(lo), (nn + hh) * cla * math.sin(lo), (nn * (1.0 - WGS84_E2) + hh) * sla)
     lat = np.radians(_arr(lat_deg))
     lon = np.radians(_arr(lon_deg))
     h = _arr(h_m)
@@ -92,6 +104,19 @@ def ecef_to_geodetic(
     Bowring's iteration on the parametric latitude; three rounds reach far below a
     millimetre for any point outside the Earth's core, poles included.
     """
+    if _scalars(x, y, z):
+        xs, ys, zs = float(x), float(y), float(z)  # type: ignore[arg-type]
+        ps = math.hypot(xs, ys)
+        lons = math.atan2(ys, xs)
+        b = math.atan2(WGS84_A * zs, WGS84_B * ps)
+        la = b
+        for _ in range(3):
+            sb, cb = math.sin(b), math.cos(b)
+            la = math.atan2(zs + WGS84_EP2 * WGS84_B * sb**3, ps - WGS84_E2 * WGS84_A * cb**3)
+            b = math.atan2((1.0 - WGS84_F) * math.sin(la), math.cos(la))
+        sla, cla = math.sin(la), math.cos(la)
+        hs = ps * cla + zs * sla - WGS84_A * math.sqrt(1.0 - WGS84_E2 * sla * sla)
+        return math.degrees(la), math.degrees(lons), hs
     x, y, z = np.broadcast_arrays(_arr(x), _arr(y), _arr(z))
     p = np.hypot(x, y)
     lon = np.arctan2(y, x)
@@ -123,6 +148,13 @@ def ecef_to_enu(
 ) -> tuple[FloatOrArray, FloatOrArray, FloatOrArray]:
     """ECEF point(s) to east, north, up (m) about the origin (lat0, lon0, h0)."""
     x0, y0, z0 = geodetic_to_ecef(lat0_deg, lon0_deg, h0_m)
+    if _scalars(x, y, z, lat0_deg, lon0_deg):
+        dxs, dys, dzs = float(x) - x0, float(y) - y0, float(z) - z0  # type: ignore[arg-type,operator]
+        a0, o0 = math.radians(lat0_deg), math.radians(lon0_deg)  # type: ignore[arg-type]
+        sls, cls, sos, cos_ = math.sin(a0), math.cos(a0), math.sin(o0), math.cos(o0)
+        return (-sos * dxs + cos_ * dys,
+                -sls * cos_ * dxs - sls * sos * dys + cls * dzs,
+                cls * cos_ * dxs + cls * sos * dys + sls * dzs)
     dx, dy, dz = _arr(x) - x0, _arr(y) - y0, _arr(z) - z0
     sl, cl, so, co = _enu_basis(lat0_deg, lon0_deg)
     e = -so * dx + co * dy
@@ -141,6 +173,13 @@ def enu_to_ecef(
 ) -> tuple[FloatOrArray, FloatOrArray, FloatOrArray]:
     """East, north, up (m) about the origin (lat0, lon0, h0) to ECEF x, y, z (m)."""
     x0, y0, z0 = geodetic_to_ecef(lat0_deg, lon0_deg, h0_m)
+    if _scalars(e, n, u, lat0_deg, lon0_deg):
+        es, ns, us = float(e), float(n), float(u)  # type: ignore[arg-type]
+        a0, o0 = math.radians(lat0_deg), math.radians(lon0_deg)  # type: ignore[arg-type]
+        sls, cls, sos, cos_ = math.sin(a0), math.cos(a0), math.sin(o0), math.cos(o0)
+        return (x0 + (-sos * es - sls * cos_ * ns + cls * cos_ * us),  # type: ignore[operator]
+                y0 + (cos_ * es - sls * sos * ns + cls * sos * us),  # type: ignore[operator]
+                z0 + (cls * ns + sls * us))  # type: ignore[operator]
     e, n, u = _arr(e), _arr(n), _arr(u)
     sl, cl, so, co = _enu_basis(lat0_deg, lon0_deg)
     dx = -so * e - sl * co * n + cl * co * u

@@ -1,0 +1,195 @@
+"""``v2p evaluate congestion``: the paper's congestion study, one real run per transmit policy.
+
+Each policy runs the bundled ``congestion-study`` scenario (or ``--scenario``) on the real
+processes, router and shaper (``deploy.spawner.run_scenario``) into ``OUT/<policy>/``; the
+noiseless reference is computed once (it does not depend on the policy); then
+``v2p_mesh.evaluation`` turns the runs into ``evaluation.json``, ``evaluation.md`` (also
+printed), ``per_vs_distance.png`` / ``cbp_vs_time.png`` with every policy on one set of
+axes, and the CSVs behind them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from v2p_mesh.errors import ConfigError, V2PError
+
+DEFAULT_SCENARIO = "congestion-study"
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="v2p evaluate", description="run the paper's evaluations")
+    sub = p.add_subparsers(dest="study", metavar="STUDY", required=True)
+    c = sub.add_parser("congestion", help="the congestion study (PAPER.md Table 2, Figs. 12-13), one run per policy",
+                       description=__doc__.splitlines()[0])
+    c.add_argument("--policies", default="fixed,j2945,etsi-dcc,paper", metavar="P1,P2,...",
+                   help="phone transmit policies to compare (default: fixed,j2945,etsi-dcc,paper)")
+    c.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE",
+                   help="scenario override for every run, e.g. --set groups.0.count=100 (repeatable)")
+    c.add_argument("--duration", type=float, metavar="S", help="scenario duration in seconds")
+    c.add_argument("--out", metavar="DIR", help="output directory (default: runs/congestion-eval-<time>)")
+    c.add_argument("--scenario", default=DEFAULT_SCENARIO, metavar="NAME|PATH",
+                   help=f"scenario to run (default: {DEFAULT_SCENARIO})")
+    c.add_argument("--tolerance", type=float, default=None, metavar="S",
+                   help="an imminent warning this much after the reference's onset is still on time (default 0.5)")
+    c.add_argument("--full-reference", action="store_true",
+                   help="compute the noiseless reference on every VRU (slow) instead of those that can come near")
+    c.add_argument("--shapers", type=int, default=1, help="shaper processes per run")
+    c.add_argument("--start-timeout", type=float, default=180.0, metavar="S",
+                   help="how long each run may take to bring every device up")
+    c.add_argument("--quiet", action="store_true", help="no per-run progress (the table is still printed)")
+    return p
+
+
+def _say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def _read_devices(run_dir: Path) -> list[dict[str, Any]]:
+    out = []
+    for p in sorted((run_dir / "devices").glob("*.json")):
+        try:
+            d = json.loads(p.read_text())
+        except (OSError, ValueError):
+            continue
+        # traces and histograms are large and not needed for the table
+        out.append({k: v for k, v in d.items() if k not in ("trace", "latency_hist", "model_latency_hist", "cbp_series")})
+    return out
+
+
+def _read_events(run_dir: Path) -> list[dict[str, Any]]:
+    path = run_dir / "events.jsonl"
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            continue
+    return out
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+def congestion(args: argparse.Namespace) -> int:
+    from deploy.spawner import parse_args, run_scenario
+    from v2p_mesh import evaluation as ev
+    from v2p_mesh.scenario import load_scenario
+
+    policies = ev.parse_policies(args.policies)
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigError(f"--duration must be > 0 seconds, got {args.duration}")
+    tolerance = ev.TOLERANCE_S if args.tolerance is None else args.tolerance
+    if tolerance < 0:
+        raise ConfigError(f"--tolerance must be >= 0 seconds, got {tolerance}")
+    common = list(args.overrides) + ([f"duration_s={args.duration}"] if args.duration is not None else [])
+    # the first policy's scenario checks the overrides before anything starts
+    scenario = load_scenario(args.scenario, ev.policy_overrides(policies[0]) + common)
+    out = Path(args.out) if args.out else Path("runs") / f"congestion-eval-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    n_veh = sum(1 for d in scenario.devices if d.kind == "vehicle")
+    n_vru = len(scenario.devices) - n_veh
+    _say(f"v2p evaluate congestion: {scenario.name}, {n_vru} VRUs + {n_veh} vehicles, {scenario.duration_s:g} s, "
+         f"policies {', '.join(policies)}, out {out}")
+
+    ref_events, ref_info = ev.reference_imminent(scenario, prune=not args.full_reference)
+    expected = ev.expected_imminent(ref_events)
+    (out / "reference_imminent.json").write_text(json.dumps({"info": ref_info, "events": ref_events}, indent=1))
+    _say(f"noiseless reference: {len(expected)} expected imminent warnings (both sides) from "
+         f"{ref_info['candidates']}/{ref_info['vrus']} VRUs that can come near a vehicle path, {ref_info['runtime_s']:.1f} s")
+
+    rows: list[dict[str, Any]] = []
+    per_tables: dict[str, ev.PerTable] = {}
+    cbp: dict[str, Any] = {}
+    for i, policy in enumerate(policies, 1):
+        run_dir = out / policy
+        argv = [args.scenario, "--out", str(run_dir), "--shapers", str(args.shapers),
+                "--start-timeout", str(args.start_timeout)]
+        for o in ev.policy_overrides(policy) + list(args.overrides):
+            argv += ["--set", o]
+        if args.duration is not None:
+            argv += ["--duration", str(args.duration)]
+        if args.quiet:
+            argv.append("--quiet")
+        _say(f"[{i}/{len(policies)}] policy {policy}: running into {run_dir}")
+        t0 = time.monotonic()
+        try:
+            report = run_scenario(parse_args(argv))
+        except V2PError as exc:
+            _say(f"[{i}/{len(policies)}] policy {policy}: failed: {exc}")
+            rows.append({"policy": policy, "run_dir": str(run_dir), "error": str(exc)})
+            continue
+        tab = ev.per_table_from_rows(ev.read_csv_rows(run_dir / "per_vs_distance.csv"))
+        per_tables[policy] = tab
+        cbp[policy] = ev.cbp_series_from_rows(ev.read_csv_rows(run_dir / "cbp_vs_time.csv"))
+        outcome = ev.safety_outcome(expected, _read_events(run_dir), tolerance)
+        row = ev.policy_row(policy, report, _read_devices(run_dir), tab, outcome)
+        row["run_dir"] = str(run_dir)
+        rows.append(row)
+        _say(f"[{i}/{len(policies)}] policy {policy}: done in {time.monotonic() - t0:.0f} s, CBP mean "
+             f"{100 * (row['cbp_mean'] or 0):.2f} %, PSMs {row['psm_sent']}, imminent missed "
+             f"{row['imminent_missed']}/{row['imminent_expected']}, tick misses {100 * (row['tick_miss_ratio'] or 0):.1f} %")
+        if report.get("interrupted"):
+            _say("interrupted: evaluating the runs done so far")
+            break
+
+    size = f"{n_vru} VRUs + {n_veh} vehicles, {scenario.duration_s:g} s"
+    if per_tables:
+        ev.write_per_csv(out / "per_vs_distance_all.csv", per_tables)
+        ev.write_cbp_csv(out / "cbp_vs_time_all.csv", cbp)
+        ev.plot_per_vs_distance(out / "per_vs_distance.png", per_tables, f"PER vs distance, all senders ({size})")
+        ev.plot_cbp_vs_time(out / "cbp_vs_time.png", cbp, f"Mean CBP vs time ({size})")
+    table = ev.format_table(rows)
+    overloaded = [r["policy"] for r in rows if (r.get("tick_miss_ratio") or 0) > 0.05]
+    notes = [
+        f"Scenario {scenario.name}: {size}; overrides: {' '.join(common) or 'none'}.",
+        f"PER: {ev.PER_DEFINITION}.",
+        f"Safety: {ev.SAFETY_DEFINITION}; tolerance {tolerance:g} s.",
+    ]
+    if overloaded:
+        notes.append(f"Warning: device processes missed more than 5 % of their ticks under {', '.join(overloaded)}: "
+                     "the machine could not keep up and those numbers are not the channel's alone.")
+    md = "\n".join([f"# Congestion study ({size})", "", table, "", *(f"- {n}" for n in notes), ""])
+    (out / "evaluation.md").write_text(md)
+    doc = {
+        "study": "congestion",
+        "scenario": scenario.name,
+        "vrus": n_vru,
+        "vehicles": n_veh,
+        "duration_s": scenario.duration_s,
+        "overrides": common,
+        "per_definition": ev.PER_DEFINITION,
+        "safety_definition": ev.SAFETY_DEFINITION,
+        "tolerance_s": tolerance,
+        "reference": {**ref_info, "imminent_expected": len(expected)},
+        "policies": rows,
+    }
+    tmp = out / ".evaluation.json.tmp"
+    tmp.write_text(json.dumps(_json_safe(doc), indent=2))
+    tmp.replace(out / "evaluation.json")
+    print(md)
+    failed = [r for r in rows if r.get("error")]
+    return 1 if failed or len(rows) < len(policies) else 0
+
+
+def main(argv: Sequence[str]) -> int:
+    args = _parser().parse_args(list(argv))
+    if args.study == "congestion":
+        return congestion(args)
+    raise ConfigError(f"unknown study {args.study!r}")  # argparse already limits the choices

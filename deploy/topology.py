@@ -1,0 +1,568 @@
+"""Topology files: which hosts run which routers, shapers and device groups of a scenario.
+
+A topology is data (a TOML file, bundled ones in ``deploy/topologies``) decoded into
+frozen msgspec Structs and validated once, at load, with errors naming the field, like
+scenario files; ``resolve`` then turns it plus its scenario into a ``Plan`` (endpoints
+fixed, cells dealt out to shapers, device ids dealt out to groups) that ``deploy.compose``
+starts. Hosts know how to run a command (Mininet's "nodes know how to execute commands"):
+``local`` runs it, ``netns`` runs it inside a network namespace, ``ssh`` on another machine.
+
+    [[hosts]]    name = "a"   launcher = "netns"   netns = "v2p-a"   address = "10.77.0.1"
+    [[routers]]  name = "ra"  host = "a"  listen = ["tcp/10.77.0.1:7447"]  connect = ["rb"]
+    [[shapers]]  name = "sa"  host = "a"  router = "ra"  cells = "auto-3"
+    [[groups]]   name = "ga"  host = "a"  router = "ra"  share = [0, 3]
+
+Device selection of a group, applied in this order to the scenario's devices (after
+``settings.devices`` kept the first N, vehicles first): ``ids``, ``kinds``, ``range``
+(``[start, stop)`` indices into the scenario's device list), ``share`` (``[k, n]``: the
+k-th of n equal consecutive parts of what is left), ``count`` (the first N of what is
+left); ``rest = true`` takes whatever no other group took. A device in two groups, or
+in none, is an error.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import re
+import shlex
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import msgspec
+from msgspec import Meta, inspect
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+from v2p_mesh.errors import ConfigError, V2PError
+
+__all__ = [
+    "GroupPlan",
+    "Host",
+    "LocalHost",
+    "NetnsHost",
+    "Plan",
+    "RouterPlan",
+    "ShaperPlan",
+    "SshHost",
+    "Topology",
+    "list_topologies",
+    "load_topology",
+    "parse_topology",
+    "resolve",
+    "select_first",
+]
+
+Name = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_-]{1,40}$")]
+Positive = Annotated[float, Meta(gt=0)]
+ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "unixsock-stream", "ws")
+_AUTO_CELLS = re.compile(r"auto-([1-9][0-9]*)")
+
+
+class _Spec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    pass
+
+
+class LocalHost(_Spec, tag="local", tag_field="launcher", frozen=True, kw_only=True):
+    """This machine: commands run as they are."""
+
+    name: Name
+    address: str = "127.0.0.1"
+
+    def wrap(self, argv: Sequence[str]) -> list[str]:
+        return list(argv)
+
+    @property
+    def python(self) -> str:
+        return sys.executable
+
+
+class NetnsHost(_Spec, tag="netns", tag_field="launcher", frozen=True, kw_only=True):
+    """A network namespace of this machine (``deploy.netns`` makes them); ``address`` is
+    the namespace's IPv4 address, where its routers listen."""
+
+    name: Name
+    netns: Name
+    address: str
+
+    def wrap(self, argv: Sequence[str]) -> list[str]:
+        # ip netns exec execs the command: its PID is the service's PID
+        return ["ip", "netns", "exec", self.netns, *argv]
+
+    @property
+    def python(self) -> str:
+        return sys.executable
+
+
+class SshHost(_Spec, tag="ssh", tag_field="launcher", frozen=True, kw_only=True):
+    """Another machine reached by ``ssh`` (key login, the project installed there)."""
+
+    name: Name
+    ssh: Annotated[str, Meta(min_length=1)]  # user@host
+    address: str | None = None  # where its routers listen (default: the ssh host part)
+    python: str = "python3"
+    workdir: str | None = None
+
+    def wrap(self, argv: Sequence[str]) -> list[str]:
+        remote = shlex.join(list(argv))
+        if self.workdir:
+            remote = f"cd {shlex.quote(self.workdir)} && exec {remote}"
+        return ["ssh", "-o", "BatchMode=yes", "-o", "ServerAliveInterval=15", self.ssh, remote]
+
+
+Host = LocalHost | NetnsHost | SshHost
+
+
+class RouterSpec(_Spec, frozen=True, kw_only=True):
+    """A zenoh router on ``host`` listening on ``listen`` (``PROTO/ADDR:PORT``, port
+    ``auto`` = a free one, address ``HOST`` = the host's address), meshed with the
+    routers named in ``connect``."""
+
+    name: Name
+    host: Name
+    listen: Annotated[tuple[str, ...], Meta(min_length=1)] = ("tcp/HOST:auto",)
+    connect: tuple[Name, ...] = ()
+
+
+class ShaperSpec(_Spec, frozen=True, kw_only=True):
+    """A shaper on ``host`` through ``router``, owning ``cells``: "all", "auto-N" (the
+    scenario's visited cells split N ways, dealt in declaration order to the shapers that
+    say auto-N) or a list of geohash cells."""
+
+    name: Name
+    host: Name
+    router: Name
+    cells: str | tuple[str, ...] = "all"
+
+
+class GroupSpec(_Spec, frozen=True, kw_only=True):
+    """A device group: one process on ``host`` forking a process per selected device."""
+
+    name: Name
+    host: Name
+    router: Name
+    ids: tuple[str, ...] | None = None
+    kinds: tuple[Literal["vehicle", "pedestrian", "cyclist", "road-worker", "passenger"], ...] | None = None
+    range: tuple[Annotated[int, Meta(ge=0)], Annotated[int, Meta(ge=0)]] | None = None
+    share: tuple[Annotated[int, Meta(ge=0)], Annotated[int, Meta(ge=1)]] | None = None
+    count: Annotated[int, Meta(ge=1)] | None = None
+    rest: bool = False
+
+
+class Settings(_Spec, frozen=True, kw_only=True):
+    """The scenario (bundled name or path) with its ``--set`` overrides, the run
+    directory, how long to wait for everything to come up, and optionally only the first
+    ``devices`` devices of the scenario (vehicles first)."""
+
+    scenario: str
+    overrides: tuple[str, ...] = ()
+    run_dir: str | None = None
+    start_timeout_s: Positive = 90.0
+    devices: Annotated[int, Meta(ge=1)] | None = None
+
+
+class Topology(_Spec, frozen=True, kw_only=True):
+    name: str = ""
+    description: str = ""
+    settings: Settings
+    hosts: Annotated[tuple[Host, ...], Meta(min_length=1)]
+    routers: Annotated[tuple[RouterSpec, ...], Meta(min_length=1)]
+    shapers: Annotated[tuple[ShaperSpec, ...], Meta(min_length=1)]
+    groups: Annotated[tuple[GroupSpec, ...], Meta(min_length=1)]
+
+    def host(self, name: str) -> Host:
+        for h in self.hosts:
+            if h.name == name:
+                return h
+        raise ConfigError(f"topology {self.name}: no host {name!r}")
+
+
+# ---------------------------------------------------------------- loading
+
+
+def _translate(exc: msgspec.ValidationError, raw: Any, source: str) -> ConfigError:
+    """msgspec's error as one line naming the field, in the scenario loader's words."""
+    from v2p_mesh import scenario as sc
+
+    text = str(exc)
+    m = re.fullmatch(r"(.*?)(?: - at `\$(.*)`)?", text, flags=re.S)
+    what, path = (m.group(1), m.group(2) or "") if m else (text, "")
+    tokens = sc._path_tokens(path)
+    t, value = sc._walk(inspect.type_info(Topology), raw, tokens)
+    where = sc._path_text(tokens)
+    unknown = re.fullmatch(r"Object contains unknown field `(.*)`", what)
+    missing = re.fullmatch(r"Object missing required field `(.*)`", what)
+    if unknown:
+        known = sc._field_names(sc._pick_member(t, value))
+        hint = f" (known: {', '.join(known)})" if known else ""
+        msg = f"{where}: unknown field {json.dumps(unknown.group(1))}{hint}"
+    elif missing:
+        name = missing.group(1)
+        hint = f" ({sc._describe(t)})" if name == sc._tag_field(t) else ""
+        msg = f"{where}: missing required field {json.dumps(name)}{hint}"
+    elif t is not None:
+        desc = "a name of 1-40 letters, digits, '_' or '-'" if getattr(t, "pattern", None) else sc._describe(t)
+        msg = f"{where}: expected {desc}, got {sc._show(value)}"
+    else:
+        msg = f"{where}: {what[:1].lower()}{what[1:]}"
+    return ConfigError(f"topology {source}: {msg}")
+
+
+def apply_overrides(raw: dict[str, Any], overrides: Sequence[str], source: str) -> dict[str, Any]:
+    """``path=value`` overrides (``routers.0.connect=["rb"]``) on the raw TOML dict; the
+    schema check happens at conversion, so a wrong path is reported as an unknown field."""
+    out = copy.deepcopy(raw)
+    for item in overrides:
+        path, sep, text = str(item).partition("=")
+        tokens = [t for t in re.sub(r"\[(\d+)\]", r".\1", path.strip()).split(".") if t]
+        if not sep or not tokens:
+            raise ConfigError(f"topology {source}: override {item!r}: expected path=value")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        node: Any = out
+        for i, tok in enumerate(tokens):
+            last = i == len(tokens) - 1
+            if isinstance(node, list):
+                if not tok.isdigit() or int(tok) >= len(node):
+                    raise ConfigError(f"topology {source}: override {path!r}: {'.'.join(tokens[:i])} "
+                                      f"has {len(node)} items, no {tok!r}")
+                key: Any = int(tok)
+            elif isinstance(node, dict):
+                key = tok
+            else:
+                raise ConfigError(f"topology {source}: override {path!r}: "
+                                  f"{'.'.join(tokens[:i])} is a value, not a table")
+            if last:
+                node[key] = value
+            else:
+                if isinstance(node, dict) and key not in node:
+                    node[key] = {}
+                node = node[key]
+    return out
+
+
+def _bundled_dir() -> Any:
+    return resources.files("deploy") / "topologies"
+
+
+def _read_source(name_or_path: str | os.PathLike[str]) -> tuple[str, str]:
+    text_name = os.fspath(name_or_path)
+    p = Path(text_name)
+    if p.suffix == ".toml" or "/" in text_name or p.is_file():
+        try:
+            return p.read_text(encoding="utf-8"), p.name
+        except OSError as exc:
+            raise ConfigError(f"topology {text_name}: cannot read: {exc.strerror or exc}") from exc
+    entry = _bundled_dir() / f"{text_name}.toml"
+    if not entry.is_file():
+        known = ", ".join(n for n, _ in list_topologies())
+        raise ConfigError(f"unknown topology {text_name!r} (bundled: {known})")
+    return entry.read_text(encoding="utf-8"), f"{text_name}.toml"
+
+
+def parse_topology(text: str, source: str = "<string>", overrides: Sequence[str] = (),
+                   default_name: str = "") -> Topology:
+    """Decode, override and validate one topology from TOML text."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"topology {source}: invalid TOML: {exc}") from exc
+    raw = apply_overrides(raw, overrides, source)
+    try:
+        topo = msgspec.convert(raw, Topology, strict=True)
+    except msgspec.ValidationError as exc:
+        raise _translate(exc, raw, source) from exc
+    if not topo.name and default_name:
+        topo = msgspec.structs.replace(topo, name=default_name)
+    _check(topo, source)
+    return topo
+
+
+def load_topology(name_or_path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> Topology:
+    """A bundled topology by name or a TOML file by path, with ``path=value`` overrides."""
+    text, display = _read_source(name_or_path)
+    return parse_topology(text, display, overrides, default_name=Path(display).stem)
+
+
+def list_topologies() -> list[tuple[str, str]]:
+    out = []
+    for entry in _bundled_dir().iterdir():
+        if entry.name.endswith(".toml"):
+            try:
+                desc = str(tomllib.loads(entry.read_text(encoding="utf-8")).get("description", ""))
+            except tomllib.TOMLDecodeError:
+                desc = "(invalid TOML)"
+            out.append((entry.name[: -len(".toml")], " ".join(desc.split())))
+    return sorted(out)
+
+
+def _check_endpoint(ep: str, where: str, source: str) -> None:
+    proto, _, addr = ep.partition("/")
+    if proto not in ENDPOINT_PROTOCOLS or not addr:
+        raise ConfigError(f"topology {source}: {where}: expected an endpoint PROTO/ADDRESS "
+                          f"(PROTO one of {', '.join(ENDPOINT_PROTOCOLS)}), got {ep!r}")
+
+
+def _check(t: Topology, source: str) -> None:
+    def fail(where: str, text: str) -> ConfigError:
+        return ConfigError(f"topology {source}: {where}: {text}")
+
+    for section in ("hosts", "routers", "shapers", "groups"):
+        seen: dict[str, int] = {}
+        for i, item in enumerate(getattr(t, section)):
+            if item.name in seen:
+                raise fail(f"{section}[{i}].name", f"duplicate name {item.name!r} (also {section}[{seen[item.name]}])")
+            seen[item.name] = i
+    hosts = {h.name for h in t.hosts}
+    routers = {r.name: r for r in t.routers}
+    for section in ("routers", "shapers", "groups"):
+        for i, item in enumerate(getattr(t, section)):
+            if item.host not in hosts:
+                raise fail(f"{section}[{i}].host", f"no host {item.host!r} (hosts: {', '.join(sorted(hosts))})")
+            if section != "routers" and item.router not in routers:
+                raise fail(f"{section}[{i}].router", f"no router {item.router!r} (routers: {', '.join(sorted(routers))})")
+    for i, r in enumerate(t.routers):
+        for k, ep in enumerate(r.listen):
+            _check_endpoint(ep, f"routers[{i}].listen[{k}]", source)
+        for k, other in enumerate(r.connect):
+            if other not in routers:
+                raise fail(f"routers[{i}].connect[{k}]", f"no router {other!r} (routers: {', '.join(sorted(routers))})")
+            if other == r.name:
+                raise fail(f"routers[{i}].connect[{k}]", "a router cannot connect to itself")
+    # the mesh must be one piece, or devices on different routers never hear each other
+    adj: dict[str, set[str]] = {name: set() for name in routers}
+    for r in t.routers:
+        for other in r.connect:
+            adj[r.name].add(other)
+            adj[other].add(r.name)
+    reach = {t.routers[0].name}
+    todo = [t.routers[0].name]
+    while todo:
+        for nxt in adj[todo.pop()] - reach:
+            reach.add(nxt)
+            todo.append(nxt)
+    apart = sorted(set(routers) - reach)
+    if apart:
+        raise fail("routers", f"router {apart[0]!r} is not connected to {t.routers[0].name!r} "
+                              "(add it to a connect list: the routers must form one mesh)")
+    autos: dict[int, int] = {}
+    for i, s in enumerate(t.shapers):
+        if isinstance(s.cells, str):
+            m = _AUTO_CELLS.fullmatch(s.cells)
+            if s.cells != "all" and m is None:
+                raise fail(f"shapers[{i}].cells", f'expected "all", "auto-N" or a list of geohash cells, got {s.cells!r}')
+            if m:
+                autos[int(m.group(1))] = autos.get(int(m.group(1)), 0) + 1
+        else:
+            from v2p_mesh.geohash import is_valid
+
+            for k, c in enumerate(s.cells):
+                if not is_valid(c):
+                    raise fail(f"shapers[{i}].cells[{k}]", f"{c!r} is not a geohash")
+    for n, have in autos.items():
+        if have != n:
+            raise fail("shapers", f'"auto-{n}" splits the cells {n} ways but {have} shaper(s) say it')
+    if len(t.shapers) > 1 and any(s.cells == "all" for s in t.shapers):
+        raise fail("shapers", 'with several shapers none may own "all" cells (each cell has one owner)')
+    for i, g in enumerate(t.groups):
+        if g.range is not None and g.range[1] <= g.range[0]:
+            raise fail(f"groups[{i}].range", f"expected [start, stop) with stop > start, got {list(g.range)}")
+        if g.share is not None and g.share[0] >= g.share[1]:
+            raise fail(f"groups[{i}].share", f"expected [k, n] with k < n, got {list(g.share)}")
+    if sum(1 for g in t.groups if g.rest) > 1:
+        raise fail("groups", "only one group may say rest = true")
+
+
+# ---------------------------------------------------------------- plan
+
+
+@dataclass(frozen=True)
+class RouterPlan:
+    name: str
+    host: Host
+    listen: list[str]
+    connect: list[str]  # endpoints of the routers it meshes with
+    control: str  # where the orchestrator reaches it
+
+
+@dataclass(frozen=True)
+class ShaperPlan:
+    name: str
+    host: Host
+    router: str
+    endpoints: list[str]
+    cells: list[str] | None  # None = every cell
+
+
+@dataclass(frozen=True)
+class GroupPlan:
+    name: str
+    host: Host
+    router: str
+    endpoints: list[str]
+    device_ids: list[str]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A topology made concrete for one run: what to start, where, with which endpoints."""
+
+    topology: Topology
+    scenario: Any  # v2p_mesh.scenario.Scenario, trimmed to the devices that run
+    routers: list[RouterPlan]
+    shapers: list[ShaperPlan]
+    groups: list[GroupPlan]
+    start_timeout_s: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def device_ids(self) -> list[str]:
+        return [d for g in self.groups for d in g.device_ids]
+
+
+def select_first(scenario: Any, n: int) -> Any:
+    """The scenario keeping its first ``n`` devices, vehicles first, in their original order
+    (so each kept device keeps its index, hence its seeds); riders whose vehicle is not
+    kept are skipped."""
+    devices = list(scenario.devices)
+    order = [d for d in devices if d.kind == "vehicle"] + [d for d in devices if d.kind != "vehicle"]
+    keep: set[str] = set()
+    for d in order:
+        if len(keep) >= n:
+            break
+        if d.in_vehicle is not None and d.in_vehicle not in keep:
+            continue
+        keep.add(d.id)
+    if len(keep) < n:
+        raise ConfigError(f"scenario {scenario.name} has only {len(keep)} devices that can run, asked for {n}")
+    return msgspec.structs.replace(scenario, devices=tuple(d for d in devices if d.id in keep))
+
+
+def _endpoint(ep: str, host: Host, ports: dict[str, str]) -> str:
+    address = host.address if host.address else getattr(host, "ssh", "127.0.0.1").rpartition("@")[2]
+    ep = ep.replace("HOST", address)
+    if ep.endswith(":auto"):
+        if ep not in ports:
+            if not isinstance(host, LocalHost):
+                raise ConfigError(f"endpoint {ep}: port 'auto' only works on a local host (give a port)")
+            from deploy.services import free_port
+
+            ports[ep] = f"{ep[: -len(':auto')]}:{free_port(address)}"
+        return ports[ep]
+    return ep
+
+
+def _select(groups: Sequence[GroupSpec], devices: Sequence[Any], source: str) -> list[list[str]]:
+    index = {d.id: i for i, d in enumerate(devices)}
+    taken: dict[str, str] = {}
+    out: list[list[str]] = [[] for _ in groups]
+
+    def pick(g: GroupSpec, pool: list[Any]) -> list[Any]:
+        if g.ids is not None:
+            missing = [x for x in g.ids if x not in index]
+            if missing:
+                raise ConfigError(f"topology {source}: group {g.name}: ids: no device {missing[0]!r} in the scenario")
+            wanted = set(g.ids)
+            pool = [d for d in pool if d.id in wanted]
+        if g.kinds is not None:
+            pool = [d for d in pool if d.kind in g.kinds]
+        if g.range is not None:
+            pool = [d for d in pool if g.range[0] <= index[d.id] < g.range[1]]
+        if g.share is not None:
+            k, n = g.share
+            pool = pool[round(k * len(pool) / n): round((k + 1) * len(pool) / n)]
+        if g.count is not None:
+            pool = pool[: g.count]
+        return pool
+
+    for gi, g in enumerate(groups):
+        if g.rest:
+            continue
+        for d in pick(g, list(devices)):
+            if d.id in taken:
+                raise ConfigError(f"topology {source}: device {d.id} is in groups {taken[d.id]} and {g.name}")
+            taken[d.id] = g.name
+            out[gi].append(d.id)
+    for gi, g in enumerate(groups):
+        if g.rest:
+            for d in pick(g, [d for d in devices if d.id not in taken]):
+                taken[d.id] = g.name
+                out[gi].append(d.id)
+    left = [d.id for d in devices if d.id not in taken]
+    if left:
+        raise ConfigError(f"topology {source}: {len(left)} device(s) in no group (first: {left[0]}); "
+                          "widen a selection or add a group with rest = true")
+    for gi, g in enumerate(groups):
+        if not out[gi]:
+            raise ConfigError(f"topology {source}: group {g.name} selects no device")
+    return out
+
+
+def resolve(topo: Topology, scenario_overrides: Sequence[str] = (), devices: int | None = None,
+            control_dir: Path | None = None) -> Plan:
+    """Load the topology's scenario (its overrides, then ``scenario_overrides``), keep the
+    first ``devices`` (else ``settings.devices``), and fix endpoints, cells and device ids.
+    Routers on local / netns hosts also listen on a unix socket in ``control_dir``: the
+    filesystem is shared across namespaces, so the orchestrator reaches each router there
+    without an address in any namespace."""
+    from deploy.sharding import split_cells
+    from v2p_mesh.scenario import load_scenario
+
+    source = topo.name or "<topology>"
+    s = topo.settings
+    try:
+        scenario = load_scenario(s.scenario, [*s.overrides, *scenario_overrides])
+    except V2PError as exc:
+        raise ConfigError(f"topology {source}: settings.scenario: {exc}") from exc
+    n = devices if devices is not None else s.devices
+    if n is not None:
+        scenario = select_first(scenario, n)
+    ports: dict[str, str] = {}
+    hosts = {h.name: h for h in topo.hosts}
+    router_eps: dict[str, list[str]] = {}
+    for r in topo.routers:
+        router_eps[r.name] = [_endpoint(ep, hosts[r.host], ports) for ep in r.listen]
+    routers = []
+    for r in topo.routers:
+        host = hosts[r.host]
+        listen = list(router_eps[r.name])
+        if isinstance(host, SshHost) or control_dir is None:
+            control = listen[0]
+        else:
+            control = f"unixsock-stream/{control_dir / (r.name + '.sock')}"
+            listen.append(control)
+        connect = [router_eps[o][0] for o in r.connect]
+        routers.append(RouterPlan(r.name, host, listen, connect, control))
+    shapers = []
+    autos: dict[int, list[list[str] | None]] = {}
+    used: dict[int, int] = {}
+    precision = int(getattr(scenario.channel, "cell_precision", 6))
+    for sh in topo.shapers:
+        cells: list[str] | None
+        if isinstance(sh.cells, str):
+            m = _AUTO_CELLS.fullmatch(sh.cells)
+            if m is None:
+                cells = None
+            else:
+                k = int(m.group(1))
+                if k not in autos:
+                    autos[k] = split_cells(scenario, k, precision)
+                cells = autos[k][used.get(k, 0)]
+                used[k] = used.get(k, 0) + 1
+        else:
+            cells = list(sh.cells)
+        shapers.append(ShaperPlan(sh.name, hosts[sh.host], sh.router, router_eps[sh.router], cells))
+    picks = _select(topo.groups, scenario.devices, source)
+    groups = [GroupPlan(g.name, hosts[g.host], g.router, router_eps[g.router], ids)
+              for g, ids in zip(topo.groups, picks, strict=False)]
+    return Plan(topo, scenario, routers, shapers, groups, s.start_timeout_s)
