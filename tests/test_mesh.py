@@ -1,0 +1,198 @@
+"""Device processes on a real Zenoh router: keys, decoding, cells, liveliness, shutdown,
+router restarts (issue 3)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bridge.zenoh_transport import ZenohTransport
+from devices.runtime import ControlMsg, encode_control
+from tests.conftest import RouterProc
+from tests.mesh_helpers import REPO, DeviceProc, resolved_scenario, wait_for
+from v2p_mesh import geohash, keys
+from v2p_mesh.delivery import decode_tx_header
+from v2p_mesh.errors import TransportError
+from v2p_mesh.j2735 import BasicSafetyMessage, PersonalSafetyMessage, default_codec
+
+# a vehicle driving east across a geohash-6 cell edge; the origin sits 60 m west of it
+_lat, _lon = 39.6480, -79.9690
+_cell = geohash.encode(_lat, _lon, 6)
+_lat0, _lat1, _lon0, _lon1 = geohash.bounds(_cell)
+_edge_lon = _lon1 - 60.0 / (111_320 * 0.77)
+CELL_CROSSING = f"""
+name = "cell-crossing"
+duration_s = 8.0
+seed = 3
+[origin]
+lat_deg = {(_lat0 + _lat1) / 2}
+lon_deg = {_edge_lon}
+[[devices]]
+id = "veh1"
+kind = "vehicle"
+motion = {{ kind = "straight", start_e_m = 0.0, start_n_m = 0.0, heading_deg = 90.0, speed_mps = 20.0 }}
+[[devices]]
+id = "ped1"
+kind = "pedestrian"
+motion = {{ kind = "stationary", e_m = 30.0, n_m = 5.0 }}
+"""
+
+
+def _start(client: ZenohTransport, run_id: str, delay_s: float = 0.3) -> None:
+    start = time.time_ns() + int(delay_s * 1e9)
+    for _ in range(3):
+        client.publish(keys.control_key(run_id), encode_control(ControlMsg("start", start)))
+        time.sleep(0.05)
+
+
+def test_devices_publish_decodable_frames_on_their_cell_keys(router: RouterProc, tmp_path: Path,
+                                                             no_leaked_processes: None) -> None:
+    scenario, path = resolved_scenario(tmp_path, CELL_CROSSING)
+    with ZenohTransport([router.endpoint], what="test") as client:
+        tx = client.subscribe(keys.TX_SELECTOR, capacity=10_000)
+        procs = [DeviceProc(path, d.id, router.endpoint, "run1", tmp_path / "out") for d in scenario.devices]
+        try:
+            wait_for(lambda: len(client.alive(keys.ALIVE_SELECTOR)) == 2, 30, "both liveliness tokens")
+            _start(client, "run1")
+            samples = []
+            deadline = time.monotonic() + 20.0
+            # devices stop by themselves at the end of the scenario
+            while time.monotonic() < deadline and any(p.proc.poll() is None for p in procs):
+                samples.extend(tx.drain())
+                time.sleep(0.05)
+            time.sleep(0.2)
+            samples.extend(tx.drain())
+        finally:
+            codes = [p.stop() for p in procs]
+    assert codes == [0, 0]
+    codec = default_codec()
+    by_dev: dict[str, list[tuple[str, object]]] = {}
+    for s in samples:
+        cell, msg, dev = keys.parse_tx_key(s.key)
+        decoded = codec.decode_frame(s.payload)
+        header = decode_tx_header(s.attachment)
+        assert header.kind == ("vehicle" if dev == "veh1" else "phone")
+        assert msg == ("bsm" if dev == "veh1" else "psm")
+        assert isinstance(decoded, BasicSafetyMessage if dev == "veh1" else PersonalSafetyMessage)
+        # the key's cell is the cell of the position inside the frame
+        assert cell == geohash.encode(decoded.lat_deg, decoded.lon_deg, 6)
+        by_dev.setdefault(dev, []).append((cell, decoded))
+    # 10 Hz over the 8 s scenario
+    assert 78 <= len(by_dev["veh1"]) <= 82 and 78 <= len(by_dev["ped1"]) <= 82
+    veh_cells = [c for c, _ in by_dev["veh1"]]
+    assert len(set(veh_cells)) >= 2, "the moving vehicle should have changed cells"
+    assert veh_cells[0] != veh_cells[-1]
+    assert {c for c, _ in by_dev["ped1"]} == {veh_cells[0]} or len({c for c, _ in by_dev["ped1"]}) == 1
+    stats = json.loads((tmp_path / "out" / "devices" / "veh1.json").read_text())
+    assert stats["sent"] == len(by_dev["veh1"]) and stats["ticks_missed"] == 0
+
+
+def test_killed_device_liveliness_disappears(router: RouterProc, tmp_path: Path, no_leaked_processes: None) -> None:
+    scenario, path = resolved_scenario(tmp_path, "outdoor-straight")
+    with ZenohTransport([router.endpoint], what="test") as client:
+        dev = DeviceProc(path, "ped1", router.endpoint, "run2", tmp_path / "out")
+        try:
+            wait_for(lambda: client.alive(keys.ALIVE_SELECTOR) == ["v2p/alive/phone/ped1"], 30, "the token")
+            dev.signal(signal.SIGKILL)
+            wait_for(lambda: client.alive(keys.ALIVE_SELECTOR) == [], 15, "the token to go")
+        finally:
+            dev.stop()
+
+
+def test_router_restart_is_survived(tmp_path: Path, no_leaked_processes: None) -> None:
+    r = RouterProc(tmp_path).start()
+    scenario, path = resolved_scenario(tmp_path, "outdoor-straight", ("duration_s=60",))
+    dev = None
+    try:
+        with ZenohTransport([r.endpoint], what="test") as client:
+            tx = client.subscribe(keys.TX_SELECTOR)
+            dev = DeviceProc(path, "veh1", r.endpoint, "run3", tmp_path / "out")
+            wait_for(lambda: client.alive(keys.ALIVE_SELECTOR), 30, "the device")
+            _start(client, "run3")
+            wait_for(lambda: tx.drain(), 10, "traffic before the restart")
+            r.stop()
+            time.sleep(1.0)
+            tx.drain()
+            r = RouterProc(tmp_path, port=r.port).start()
+            # both the device and the test client reconnect by themselves; traffic resumes
+            wait_for(lambda: tx.drain(), 30, "traffic after the restart", every_s=0.2)
+        assert dev.proc.poll() is None, "the device must survive the router restart"
+    finally:
+        if dev is not None:
+            assert dev.stop() == 0
+        r.stop()
+
+
+def test_unreachable_router_is_one_clear_line(tmp_path: Path) -> None:
+    with pytest.raises(TransportError, match="cannot reach router tcp/127.0.0.1:9"):
+        ZenohTransport(["tcp/127.0.0.1:9"], what="test", timeout_ms=500)
+    scenario, path = resolved_scenario(tmp_path, "outdoor-straight")
+    out = subprocess.run(
+        [sys.executable, "-m", "v2p_mesh.cli", "device", "--scenario-json", str(path), "--device", "veh1",
+         "--router", "tcp/127.0.0.1:9", "--run-id", "r", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert out.returncode == 1
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cannot reach router" in lines[0], out.stderr
+
+
+def test_run_stops_everything_on_sigint(tmp_path: Path, no_leaked_processes: None) -> None:
+    """Ctrl-C in the middle of a run: exit 130, a report marked interrupted, nothing left."""
+    import psutil
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "v2p_mesh.cli", "run", "crossing-straight", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        wait_for(lambda: (out / "scenario.json").exists() and len(psutil.Process(proc.pid).children(recursive=True)) >= 4,
+                 60, "router, shaper and devices")
+        time.sleep(2.0)
+        family = psutil.Process(proc.pid).children(recursive=True)
+        proc.send_signal(signal.SIGINT)
+        _stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["interrupted"] is True
+    gone, alive = psutil.wait_procs(family, timeout=10)
+    assert not alive, f"left behind: {alive}"
+
+
+def test_run_writes_report_and_leaves_nothing(tmp_path: Path, no_leaked_processes: None) -> None:
+    out = tmp_path / "run"
+    res = subprocess.run([sys.executable, "-m", "v2p_mesh.cli", "run", "crossing-straight", "--duration", "4",
+                          "--out", str(out), "--quiet"], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert res.returncode == 0, res.stderr
+    report = json.loads((out / "report.json").read_text())
+    for field in ("devices", "duration_s", "messages_sent", "messages_received", "tick_miss_ratio",
+                  "latency_ms", "pss_mb_per_device"):
+        assert field in report
+    assert report["devices"] == 2 and report["duration_s"] == 4
+    assert 70 <= report["messages_sent"] <= 84
+    assert report["messages_received"] > 0
+    assert report["latency_ms"]["p50"] is not None and report["latency_ms"]["p99"] >= report["latency_ms"]["p50"]
+    assert report["tick_miss_ratio"] is not None and report["tick_miss_ratio"] < 0.05
+    assert report["pss_mb_per_device"] > 1
+
+
+def test_bad_scenario_and_options_give_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\nduration_s = "long"\n')
+    for args, needle in ((["run", str(bad)], "duration_s"),
+                         (["run", "no-such-scenario"], "no-such-scenario"),
+                         (["run", "outdoor-straight", "--set", "channel.model=warp"], "channel.model"),
+                         (["run", "outdoor-straight", "--duration", "-3"], "--duration")):
+        res = subprocess.run([sys.executable, "-m", "v2p_mesh.cli", *args, "--out", str(tmp_path / "o")],
+                             capture_output=True, text=True, timeout=60, cwd=REPO)
+        assert res.returncode != 0
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0], res.stderr
