@@ -171,7 +171,7 @@ class _DeviceLogic:
     # -- own state -----------------------------------------------------------------------------
     def _sense(self, t_s: float) -> tuple[Kinematics, Any, float, float, bool]:
         kin = state_at(self.spec, self.scenario, t_s)
-        reading = sensor_reading(kin, self.imu_rng, self.sensor_kind)
+        reading = sensor_reading(kin, self.imu_rng, self.sensor_kind, scale=self.spec.sensor_noise)
         fix = has_gps_fix(self.spec, t_s)
         if fix:
             de, dn = self.gps.sample(t_s)

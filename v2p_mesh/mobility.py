@@ -409,10 +409,12 @@ SENSOR_NOISE: dict[str, tuple[float, float, float, float]] = {
 
 
 def sensor_reading(
-    kin: Kinematics, rng: np.random.Generator, kind: str = "pedestrian", moving_mps: float = 0.1
+    kin: Kinematics, rng: np.random.Generator, kind: str = "pedestrian", moving_mps: float = 0.1,
+    scale: float = 1.0,
 ) -> SensorReading:
-    """A noisy sensor reading of the true state ``kin`` for a device of ``kind``."""
-    speed_sd, accel_sd, gyro_sd, sway_sd = SENSOR_NOISE.get(kind, SENSOR_NOISE["pedestrian"])
+    """A noisy sensor reading of the true state ``kin`` for a device of ``kind``
+    (``scale`` multiplies every noise level; 0 gives ideal sensors)."""
+    speed_sd, accel_sd, gyro_sd, sway_sd = (scale * x for x in SENSOR_NOISE.get(kind, SENSOR_NOISE["pedestrian"]))
     moving = kin.speed_mps > moving_mps
     gyro = math.hypot(gyro_sd, sway_sd) if moving else gyro_sd
     noise = rng.normal(0.0, 1.0, 3)

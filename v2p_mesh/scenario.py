@@ -241,6 +241,8 @@ class DeviceSpec(_Spec, frozen=True, kw_only=True):
     type_known: bool = True
     heading_known: bool = True
     gps_noise_m: NonNeg = 0.0
+    # scale of the odometry / accelerometer / gyro noise (0 = ideal sensors)
+    sensor_noise: NonNeg = 1.0
     indoor: bool | tuple[tuple[NonNeg, NonNeg], ...] = False
     in_vehicle: str | None = None
     width_m: Positive | None = None

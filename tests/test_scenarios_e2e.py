@@ -1,0 +1,71 @@
+"""The paper's scenarios end to end (issue 5): real device processes, router and shaper;
+warnings on both sides, in order, at the noiseless reference's onsets within a tick plus
+the modelled latency."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.mesh_helpers import REPO
+from v2p_mesh.scenario import load_scenario
+
+SCENARIOS = ["crossing-straight", "crossing-right-turn", "crossing-left-turn", "walking-along",
+             "outdoor-straight", "outdoor-curved"]
+ORDER = {"advisory": 0, "imminent": 1, "aeb": 2}
+
+
+def _run(tmp: Path, name: str, overrides: list[str]) -> dict:
+    out = tmp / name
+    args = [sys.executable, "-m", "v2p_mesh.cli", "run", name, "--out", str(out), "--quiet"]
+    for o in overrides:
+        args += ["--set", o]
+    res = subprocess.run(args, capture_output=True, text=True, timeout=240, cwd=REPO)
+    assert res.returncode == 0, res.stderr
+    return json.loads((out / "report.json").read_text())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_scenario_warns_like_the_noiseless_reference(tmp_path: Path, name: str) -> None:
+    scenario = load_scenario(name)
+    noiseless = [o for i in range(len(scenario.devices))
+                 for o in (f"devices.{i}.gps_noise_m=0", f"devices.{i}.sensor_noise=0")]
+    report = _run(tmp_path, name, noiseless)
+    warnings = report["warnings"]
+    ref = report["safety"]["reference"]
+    assert ref["expected"] > 0
+    assert ref["missed"] == [], ref["missed"]
+    assert ref["matched"] == ref["expected"]
+    model_latency_s = (report["channel"]["latency_ms"]["p99"] or 0.0) / 1000
+    for onset in ref["onsets"]:
+        # device ticks carry a per-device phase within the 100 ms period: one tick either way
+        assert -0.1 - 1e-6 <= onset["delay_s"] <= 0.1 + model_latency_s + 0.05, onset
+    sides = {w["side"] for w in warnings}
+    assert sides == {"vehicle", "phone"}
+    # imminent on both sides, and the phone alerts its pedestrian only for imminent
+    assert any(w["kind"] == "imminent" and w["side"] == "phone" for w in warnings)
+    assert any(w["kind"] == "imminent" and w["side"] == "vehicle" for w in warnings)
+    assert all(w["alerted"] == (w["kind"] == "imminent") for w in warnings if w["side"] == "phone")
+    # first onsets escalate in order: advisory <= imminent <= aeb per (side, device, target)
+    firsts: dict[tuple[str, str, str], dict[str, float]] = {}
+    for w in warnings:
+        firsts.setdefault((w["side"], w["device"], w["target"]), {}).setdefault(w["kind"], w["t_s"])
+    for kinds in firsts.values():
+        times = [kinds[k] for k in sorted(kinds, key=ORDER.__getitem__)]
+        assert times == sorted(times)
+    assert report["safety"]["plots"], "the Fig. 6-8 plots are written"
+    for p in report["safety"]["plots"]:
+        assert (tmp_path / name / p).stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_gps_noise_false_imminent_warnings_are_counted(tmp_path: Path) -> None:
+    report = _run(tmp_path, "walking-along", ["devices.1.gps_noise_m=3.0"])
+    ref = report["safety"]["reference"]
+    assert isinstance(ref["false_imminent"], int) and ref["false_imminent"] >= 0
+    assert ref["false_imminent"] == len(ref["false_imminent_events"]) or ref["false_imminent"] > 50
