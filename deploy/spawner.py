@@ -36,6 +36,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shapers", type=int, default=1, help="number of shaper processes (cells split between them)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress, no timeline")
+    p.add_argument("--asn", nargs="+", default=[], metavar="FILE",
+                   help="encode and decode with your own licensed official J2735 ASN.1 files instead of the built-in module")
     p.add_argument("--start-timeout", type=float, default=90.0, metavar="S",
                    help="how long to wait for every device to come up")
 
@@ -109,6 +111,11 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
     if args.shapers < 1:
         raise ConfigError(f"--shapers must be >= 1, got {args.shapers}")
     scenario = load_scenario(args.scenario, overrides)
+    asn_files = tuple(str(Path(f).resolve()) for f in args.asn)
+    if asn_files:
+        from v2p_mesh.j2735 import J2735Codec
+
+        J2735Codec(list(asn_files))  # fail here, once, with the codec's one-line error
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{stamp}"
     out.mkdir(parents=True, exist_ok=True)
@@ -159,7 +166,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
         ctx = _forkserver_context()
         t_spawn = time.monotonic()
         for spec in devices:
-            dargs = DeviceArgs(str(resolved), spec.id, tuple(router_eps), run_id, str(out))
+            dargs = DeviceArgs(str(resolved), spec.id, tuple(router_eps), run_id, str(out), asn_files=asn_files)
             p = ctx.Process(target=device_entry, args=(dargs,), name=f"v2p-{spec.id}", daemon=False)
             p.start()
             procs.append(p)

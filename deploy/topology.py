@@ -566,3 +566,13 @@ def resolve(topo: Topology, scenario_overrides: Sequence[str] = (), devices: int
     groups = [GroupPlan(g.name, hosts[g.host], g.router, router_eps[g.router], ids)
               for g, ids in zip(topo.groups, picks, strict=False)]
     return Plan(topo, scenario, routers, shapers, groups, s.start_timeout_s)
+
+
+def list_main(argv: Sequence[str]) -> int:
+    """``v2p topologies``: the bundled topology files, one per line."""
+    if argv:
+        print("usage: v2p topologies", file=sys.stderr)
+        return 2
+    for name, description in list_topologies():
+        print(f"{name:<24} {description}")
+    return 0

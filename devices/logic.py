@@ -518,7 +518,8 @@ class PhoneLogic(_DeviceLogic):
         return out
 
 
-def make_logic(scenario: Any, spec: Any, index: int) -> VehicleLogic | PhoneLogic:
-    if spec.kind == "vehicle":
-        return VehicleLogic(scenario, spec, index)
-    return PhoneLogic(scenario, spec, index)
+def make_logic(scenario: Any, spec: Any, index: int, codec: Any = None) -> VehicleLogic | PhoneLogic:
+    logic = VehicleLogic(scenario, spec, index) if spec.kind == "vehicle" else PhoneLogic(scenario, spec, index)
+    if codec is not None:
+        logic.codec = codec
+    return logic

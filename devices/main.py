@@ -27,6 +27,7 @@ class DeviceArgs(msgspec.Struct, frozen=True):
     # the router and the shaper are the mesh and the air every device depends on: when the
     # machine is saturated they get the CPU first, and devices show it as tick misses
     nice: int = 5
+    asn_files: tuple[str, ...] = ()  # the user's own licensed J2735 ASN.1 files (default: built-in)
 
 
 def run_device(args: DeviceArgs) -> int:
@@ -46,7 +47,12 @@ def run_device(args: DeviceArgs) -> int:
         os.nice(args.nice)
     scenario = load_resolved(Path(args.scenario_json))
     index, spec = scenario.find_device(args.device_id)
-    logic = make_logic(scenario, spec, index)
+    codec = None
+    if args.asn_files:
+        from v2p_mesh.j2735 import J2735Codec
+
+        codec = J2735Codec(list(args.asn_files))
+    logic = make_logic(scenario, spec, index, codec)
     with ZenohTransport(list(args.router), what=f"device {args.device_id}") as transport:
         rt = DeviceRuntime(
             logic,

@@ -27,6 +27,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "down": ("deploy.compose", "down_main", "stop what 'v2p up' started"),
     "compose": ("deploy.compose", "compose_main", "write docker-compose.yml for a topology"),
     "loadtest": ("deploy.loadtest", "main", "ramp device processes and measure where the system bends"),
+    "topologies": ("deploy.topology", "list_main", "list the bundled topologies"),
+    "group": ("deploy.group", "main", "run one host's device group (used by 'v2p up')"),
     "bench": ("v2p_mesh.bench", "main", "benchmarks that print numbers (codec, mesh)"),
 }
 
