@@ -84,6 +84,22 @@ def _forkserver_context() -> Any:
     return ctx
 
 
+def _cpu_s(pid: int) -> float | None:
+    """CPU seconds (user + system) a service has used so far, children included."""
+    try:
+        import psutil
+
+        proc = psutil.Process(pid)
+        t = proc.cpu_times()
+        total = t.user + t.system
+        for child in proc.children(recursive=True):
+            ct = child.cpu_times()
+            total += ct.user + ct.system
+        return round(total, 3)
+    except Exception:
+        return None
+
+
 def _raise_interrupt(_signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
@@ -126,6 +142,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
     run_id = uuid.uuid4().hex[:12]
     progress = Progress(args.quiet)
     services: list[Service] = []
+    services_cpu: dict[str, float | None] = {}
     procs: list[Any] = []
     transport = None
     interrupted = False
@@ -246,12 +263,18 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
                 except ValueError:
                     pass
             transport.close()
+        services_cpu = {svc.name: _cpu_s(svc.pid) for svc in services}
         for svc in reversed(services):
             svc.stop()
         signal.signal(signal.SIGTERM, prev_handler)
         progress.done()
     report = build_report(scenario, out, events, pss_samples, up_s=up_s, wall_s=time.time() - t_wall0,
                           interrupted=interrupted, plots=not args.no_plots)
+    report["services_cpu_s"] = services_cpu
+    run_s = scenario.duration_s if not interrupted else None
+    if run_s:
+        report["services_cpu_share"] = {k: (round(v / run_s, 3) if v is not None else None)
+                                        for k, v in services_cpu.items()}
     write_report(out, report)
     return report
 
