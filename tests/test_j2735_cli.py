@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from j2735_helpers import load_samples
+from tests.j2735_helpers import load_samples
 
 from v2p_mesh.j2735 import bench as codec_bench
 from v2p_mesh.j2735 import default_codec

@@ -1,0 +1,268 @@
+"""The congestion study: table values from synthetic runs, the pruned noiseless reference,
+the plots, and (slow) a tiny real study through ``v2p evaluate congestion``."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from v2p_mesh import evaluation as ev
+from v2p_mesh.errors import ConfigError
+from v2p_mesh.scenario import load_scenario, parse_scenario
+
+
+def per_rows(spec: dict[str, list[tuple[int, int]]], bin_m: float = 50.0) -> list[dict[str, str]]:
+    """CSV rows like ChannelMetrics writes: kind -> [(attempts, received) per bin]."""
+    rows = []
+    for kind, cells in spec.items():
+        for b, (att, rec) in enumerate(cells):
+            per = "nan" if att == 0 else f"{1 - rec / att:.6f}"
+            rows.append({"bin_lo_m": f"{b * bin_m:g}", "bin_hi_m": f"{(b + 1) * bin_m:g}", "tx_kind": kind,
+                         "attempts": str(att), "received": str(rec), "per": per})
+    return rows
+
+
+# bins 0-50, 50-100, ..., 550-600 m
+VEH = [(10, 10), (10, 9), (10, 8), (10, 7), (10, 6), (10, 5), (10, 4), (10, 3), (10, 2), (10, 1), (10, 0), (0, 0)]
+PHO = [(100, 100), (100, 90), (100, 70), (100, 60), (100, 50), (100, 40), (100, 30), (100, 20), (100, 10),
+       (100, 5), (100, 0), (0, 0)]
+
+
+def test_per_at_pools_the_bins_around_the_distance_and_all_kinds() -> None:
+    tab = ev.per_table_from_rows(per_rows({"vehicle": VEH, "phone": PHO}))
+    assert tab.kinds == ("vehicle", "phone")
+    # 100 m: bins 50-100 and 100-150: received (9 + 8 + 90 + 70) of 220
+    assert tab.per_at(100.0) == pytest.approx(1 - 177 / 220)
+    # 300 m: bins 250-300, 300-350
+    assert tab.per_at(300.0) == pytest.approx(1 - (5 + 4 + 40 + 30) / 220)
+    assert tab.per_at(300.0, "vehicle") == pytest.approx(1 - 9 / 20)
+    assert tab.per_at(300.0, "phone") == pytest.approx(1 - 70 / 200)
+    # 550 m: bins 500-550 (all lost) and 550-600 (no attempts)
+    assert tab.per_at(550.0) == pytest.approx(1.0)
+    assert math.isnan(tab.per_at(5000.0))
+    assert math.isnan(tab.per_at(100.0, "cyclist"))
+    per = tab.per()
+    assert per[0] == 0.0 and math.isnan(per[-1])
+
+
+def test_per_table_rejects_a_bad_row() -> None:
+    rows = per_rows({"vehicle": [(5, 6)]})
+    with pytest.raises(ConfigError, match="received 6 > attempts 5"):
+        ev.per_table_from_rows(rows)
+    with pytest.raises(ConfigError, match="bad row"):
+        ev.per_table_from_rows([{"bin_lo_m": "0", "bin_hi_m": "50", "tx_kind": "phone", "attempts": "x", "received": "0"}])
+
+
+def imm(t: float, side: str, device: str, target: str, onset: bool = True) -> dict[str, object]:
+    return {"t_s": t, "side": side, "device": device, "target": target, "kind": "imminent", "onset": onset,
+            "cleared": not onset}
+
+
+def test_safety_outcome_counts_missed_late_cleared_and_false_warnings() -> None:
+    expected = ev.expected_imminent([
+        imm(5.0, "vehicle", "veh1", "ped1"), imm(7.0, "vehicle", "veh1", "ped1"),  # first onset counts
+        imm(5.0, "phone", "ped1", "veh1"),
+        imm(6.0, "vehicle", "veh2", "ped2"),
+        imm(6.0, "phone", "ped2", "veh2"),
+        imm(8.0, "phone", "ped3", "veh1"),
+        {"t_s": 1.0, "side": "vehicle", "device": "veh1", "target": "ped9", "kind": "advisory", "onset": True},
+    ])
+    assert expected[("vehicle", "veh1", "ped1")] == 5.0 and len(expected) == 5
+    run = [
+        imm(5.3, "vehicle", "veh1", "ped1"),  # on time (0.3 s late)
+        imm(4.0, "phone", "ped1", "veh1"), imm(4.5, "phone", "ped1", "veh1", onset=False),  # cleared before 5.0
+        imm(6.6, "vehicle", "veh2", "ped2"),  # too late
+        imm(2.0, "phone", "ped2", "veh2"),  # early and still active at 6.0: on time
+        # ped3: nothing
+        imm(3.0, "vehicle", "veh1", "ped7"),  # not expected: false
+        {"t_s": 5.0, "side": "phone", "device": "ped3", "target": "veh1", "kind": "advisory", "onset": True},
+    ]
+    out = ev.safety_outcome(expected, run, tolerance_s=0.5)
+    assert out["imminent_expected"] == 5
+    assert out["imminent_expected_vehicle"] == 2 and out["imminent_expected_phone"] == 3
+    assert out["imminent_missed"] == 3
+    assert out["imminent_missed_vehicle"] == 1 and out["imminent_missed_phone"] == 2
+    assert {(m["device"], m["target"]) for m in out["missed"]} == {("veh2", "ped2"), ("ped1", "veh1"), ("ped3", "veh1")}
+    assert out["false_imminent"] == 1 and out["false_imminent_vehicle"] == 1
+    assert out["imminent_delay_max_s"] == pytest.approx(0.3)
+    # a longer tolerance takes the late one
+    assert ev.safety_outcome(expected, run, tolerance_s=1.0)["imminent_missed"] == 2
+
+
+def synthetic_run(psm_per_phone: int, cbp: float) -> tuple[dict[str, object], list[dict[str, object]]]:
+    report = {
+        "channel": {"cbp_mean": cbp, "cbp_max": 2 * cbp, "delivered": 1234,
+                    "per_within_max_distance": {"vehicle": 0.2, "phone": 0.4}},
+        "tick_miss_ratio": 0.01, "latency_ms": {"p50": 1.0, "p99": 9.0}, "wall_s": 12.0,
+        "shapers": [{"tx_late": 3}, {"tx_late": 4}],
+    }
+    devices: list[dict[str, object]] = [
+        {"device": "veh1", "kind": "vehicle", "sent": 100, "psm_received": 50, "bsm_received": 90},
+        {"device": "veh2", "kind": "vehicle", "sent": 100, "psm_received": 70, "bsm_received": 90},
+    ]
+    for i, e in enumerate((1000.0, 2000.0, 3000.0)):
+        devices.append({"device": f"ped{i}", "kind": "phone", "sent": psm_per_phone, "psm_sent": psm_per_phone,
+                        "bsm_received": 100 + i, "psm_received": 5, "energy_j_per_hour": e})
+    return report, devices
+
+
+def test_policy_row_and_table_from_synthetic_runs() -> None:
+    tab = ev.per_table_from_rows(per_rows({"vehicle": VEH, "phone": PHO}))
+    expected = {("vehicle", "veh1", "ped1"): 5.0}
+    rows = []
+    for policy, n, cbp in (("fixed", 100, 0.30), ("paper", 40, 0.12)):
+        report, devices = synthetic_run(n, cbp)
+        outcome = ev.safety_outcome(expected, [imm(5.1, "vehicle", "veh1", "ped1")] if policy == "fixed" else [])
+        rows.append(ev.policy_row(policy, report, devices, tab, outcome))
+    fixed, paper = rows
+    assert fixed["psm_sent"] == 300 and paper["psm_sent"] == 120
+    assert fixed["bsm_sent"] == 200
+    assert fixed["psm_delivered_to_vehicles"] == 120 and fixed["bsm_delivered_to_phones"] == 303
+    assert fixed["energy_j_per_phone_hour"] == pytest.approx(2000.0)
+    assert fixed["cbp_mean"] == 0.30 and paper["cbp_max"] == pytest.approx(0.24)
+    assert fixed["per_100m"] == pytest.approx(1 - 177 / 220)
+    assert fixed["bsm_per_300m"] == pytest.approx(1 - 9 / 20)
+    assert fixed["per_500m"] == pytest.approx(1 - (1 + 0 + 5 + 0) / 220)
+    assert fixed["tx_late"] == 7 and fixed["bsm_per_within_max"] == 0.2
+    assert (fixed["imminent_expected"], fixed["imminent_missed"]) == (1, 0)
+    assert (paper["imminent_expected"], paper["imminent_missed"], paper["imminent_missed_vehicle"]) == (1, 1, 1)
+    table = ev.format_table(rows + [{"policy": "j2945", "error": "boom"}])
+    lines = table.splitlines()
+    assert len(lines) == 5 and lines[0].startswith("| policy | CBP mean %")
+    assert lines[2].startswith("| fixed | 30.00 | 0.195 |")
+    assert "| 300 |" in lines[2] and "| 1 (1/0) |" in lines[3]
+    assert lines[4].startswith("| j2945 | failed |")
+    json.dumps(rows)  # plain values only
+
+
+def test_csvs_and_plots_are_written(tmp_path: Path) -> None:
+    tabs = {"fixed": ev.per_table_from_rows(per_rows({"vehicle": VEH, "phone": PHO})),
+            "paper": ev.per_table_from_rows(per_rows({"phone": PHO[:6]}))}
+    series = {"fixed": (np.arange(5) * 0.1, np.full(5, 0.3)), "paper": (np.arange(3) * 0.1, np.array([0.1, 0.2, 0.1]))}
+    ev.write_per_csv(tmp_path / "per.csv", tabs)
+    ev.write_cbp_csv(tmp_path / "cbp.csv", series)
+    per_back = ev.read_csv_rows(tmp_path / "per.csv")
+    assert {r["policy"] for r in per_back} == {"fixed", "paper"}
+    assert {r["tx_kind"] for r in per_back if r["policy"] == "fixed"} == {"vehicle", "phone", "all"}
+    assert len(per_back) == 12 * 3 + 6 * 2
+    # the 'all' rows read back as one pooled kind give the same PER at distance
+    pooled = ev.per_table_from_rows([r for r in per_back if r["policy"] == "fixed" and r["tx_kind"] == "all"])
+    assert pooled.per_at(300.0) == pytest.approx(tabs["fixed"].per_at(300.0))
+    cbp_back = ev.read_csv_rows(tmp_path / "cbp.csv")
+    t, c = ev.cbp_series_from_rows([r for r in cbp_back if r["policy"] == "paper"])
+    assert t.tolist() == pytest.approx([0.0, 0.1, 0.2]) and c.tolist() == pytest.approx([0.1, 0.2, 0.1])
+    for path in (ev.plot_per_vs_distance(tmp_path / "per.png", tabs),
+                 ev.plot_cbp_vs_time(tmp_path / "cbp.png", series)):
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
+
+
+def test_policies_and_their_overrides() -> None:
+    assert ev.parse_policies("fixed, paper,fixed") == ["fixed", "paper"]
+    with pytest.raises(ConfigError, match="unknown policy 'nope'"):
+        ev.parse_policies("fixed,nope")
+    with pytest.raises(ConfigError, match="at least one"):
+        ev.parse_policies(" , ")
+    assert ev.policy_overrides("paper") == ["congestion.phone_policy=paper", "power.enabled=true"]
+    assert ev.policy_overrides("j2945") == ["congestion.phone_policy=j2945", "power.enabled=false"]
+    sc = load_scenario("congestion-study", ev.policy_overrides("paper") + ["groups.0.count=3"])
+    assert sc.congestion.phone_policy == "paper" and sc.power.enabled and len(sc.devices) == 7
+
+
+# along-walkers on the sidewalks (never in a lane) plus two pedestrians crossing in front of
+# the vehicles: the pruned reference must keep the crossers and give the full one's warnings
+MIXED = """
+name = "mixed"
+seed = 3
+duration_s = 12.0
+[road]
+kind = "straight"
+start_e_m = -300.0
+heading_deg = 90.0
+length_m = 600.0
+lanes = 2
+lane_width_m = 3.6
+sidewalk_offset_m = 2.0
+sidewalk_width_m = 2.0
+[[devices]]
+id = "veh1"
+kind = "vehicle"
+motion = { kind = "straight", start_e_m = -300.0, start_n_m = -1.8, heading_deg = 90.0, speed_mps = 20.0 }
+[[devices]]
+id = "veh2"
+kind = "vehicle"
+motion = { kind = "straight", start_e_m = 300.0, start_n_m = 1.8, heading_deg = 270.0, speed_mps = 20.0 }
+[[devices]]
+id = "cross1"
+kind = "pedestrian"
+motion = { kind = "crossing", start_e_m = -100.0, start_n_m = -5.6, heading_deg = 0.0, speed_mps = 1.2, start_at_s = 5.0, distance_m = 11.2 }
+[[devices]]
+id = "cross2"
+kind = "pedestrian"
+motion = { kind = "crossing", start_e_m = 120.0, start_n_m = 5.6, heading_deg = 180.0, speed_mps = 1.2, start_at_s = 4.0, distance_m = 11.2 }
+[[groups]]
+kind = "pedestrian"
+count = 6
+placement = "sidewalks-random"
+motion = "along"
+speed_mps = [1.0, 1.6]
+"""
+
+
+def test_pruned_reference_keeps_the_crossers_and_matches_the_full_one() -> None:
+    sc = parse_scenario(MIXED)
+    assert ev.reference_candidates(sc) == {"cross1", "cross2"}
+    pruned, info = ev.reference_imminent(sc, prune=True)
+    full, full_info = ev.reference_imminent(sc, prune=False)
+    assert (info["vrus"], info["candidates"], full_info["candidates"]) == (8, 2, 8)
+    key = [(e["side"], e["device"], e["target"], round(e["t_s"], 3), e["onset"]) for e in pruned]
+    assert key == [(e["side"], e["device"], e["target"], round(e["t_s"], 3), e["onset"]) for e in full]
+    exp = ev.expected_imminent(pruned)
+    assert {k for k in exp if k[0] == "vehicle"} == {("vehicle", "veh1", "cross1"), ("vehicle", "veh2", "cross2")}
+    assert ("phone", "cross1", "veh1") in exp and ("phone", "cross2", "veh2") in exp
+    assert info["runtime_s"] < full_info["runtime_s"]
+
+
+def test_the_congestion_study_never_puts_a_sidewalk_walker_in_a_lane() -> None:
+    sc = load_scenario("congestion-study")
+    assert len(sc.devices) == 404
+    assert ev.reference_candidates(sc) == set()
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_tiny_study_end_to_end(tmp_path: Path, no_leaked_processes: None) -> None:
+    # through the 'v2p' dispatcher in a child, as a user runs it (the spawner's forkserver
+    # lives as long as the process that used it)
+    out = tmp_path / "eval"
+    res = subprocess.run([sys.executable, "-m", "v2p_mesh.cli", "evaluate", "congestion", "--policies", "fixed,paper",
+                          "--set", "groups.0.count=10", "--duration", "10", "--out", str(out), "--quiet"],
+                         capture_output=True, text=True, timeout=280)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "[2/2] policy paper: done" in res.stderr
+    assert res.stdout.startswith("# Congestion study (10 VRUs + 4 vehicles, 10 s)")
+    doc = json.loads((out / "evaluation.json").read_text())
+    assert (doc["vrus"], doc["vehicles"], doc["duration_s"]) == (10, 4, 10.0)
+    rows = {r["policy"]: r for r in doc["policies"]}
+    assert list(rows) == ["fixed", "paper"]
+    for r in rows.values():
+        for key in ("cbp_mean", "per_100m", "per_300m", "energy_j_per_phone_hour"):
+            assert r[key] is not None and math.isfinite(r[key]), (r["policy"], key)
+        assert 0.0 <= r["cbp_mean"] <= 1.0 and 0.0 <= r["per_300m"] <= r["per_500m"] <= 1.0
+        assert r["imminent_expected"] == doc["reference"]["imminent_expected"]
+        assert 0 <= r["imminent_missed"] <= r["imminent_expected"]
+        assert r["phones"] == 10 and r["vehicles"] == 4
+    # fixed: every phone every 100 ms; the paper's policy listens until a vehicle approaches
+    assert rows["fixed"]["psm_sent"] >= 0.9 * 10 * 100
+    assert rows["paper"]["psm_sent"] < rows["fixed"]["psm_sent"]
+    assert rows["paper"]["cbp_mean"] < rows["fixed"]["cbp_mean"]
+    per_all = ev.read_csv_rows(out / "per_vs_distance_all.csv")
+    assert {r["policy"] for r in per_all} == {"fixed", "paper"}
+    assert {r["policy"] for r in ev.read_csv_rows(out / "cbp_vs_time_all.csv")} == {"fixed", "paper"}
+    for name in ("per_vs_distance.png", "cbp_vs_time.png", "evaluation.md", "fixed/report.json", "paper/report.json"):
+        assert (out / name).stat().st_size > 0
