@@ -33,8 +33,12 @@ def warning_items(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def build_report(scenario: Any, out: Path, events: list[dict[str, Any]], pss_samples: dict[str, float],
-                 up_s: float | None, wall_s: float, interrupted: bool, plots: bool = True) -> dict[str, Any]:
+                 up_s: float | None, wall_s: float, interrupted: bool, plots: bool = True,
+                 exit_codes: dict[str, int | None] | None = None) -> dict[str, Any]:
     devices = _read_json_dir(out / "devices")
+    reported = {d.get("device") for d in devices}
+    failures = [{"device": k, "exit_code": v} for k, v in sorted((exit_codes or {}).items())
+                if v not in (0, None) or k not in reported]
     shapers = _read_json_dir(out / "channel")
     sent = sum(d.get("sent", 0) for d in devices)
     received = sum(d.get("frames_received", 0) for d in devices)
@@ -69,6 +73,7 @@ def build_report(scenario: Any, out: Path, events: list[dict[str, Any]], pss_sam
         "latency_ms": lat.summary_ms(),
         "pss_mb_per_device": round(statistics.median(pss), 2) if pss else None,
         "shapers": [s.get("summary", {}) for s in shapers],
+        "device_failures": failures,
     }
     if shapers:
         from v2p_mesh.channel_metrics import ChannelMetrics
@@ -100,6 +105,9 @@ def print_summary(report: dict[str, Any]) -> None:
     print(f"  messages sent {report['messages_sent']}, received {report['messages_received']}, "
           f"tick misses {100 * (report['tick_miss_ratio'] or 0):.2f} %, latency p50 {lat.get('p50')} ms p99 {lat.get('p99')} ms, "
           f"PSS/device {report['pss_mb_per_device']} MB")
+    failures = report.get("device_failures") or []
+    if failures:
+        print(f"  WARNING: {len(failures)} device process(es) failed (first: {failures[0]}); see logs/devices.log")
     ch = report.get("channel")
     if ch:
         print(f"  channel: CBP mean {100 * (ch.get('cbp_mean') or 0):.1f} %, drops {ch.get('drops')}")

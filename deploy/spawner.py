@@ -268,8 +268,9 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
             svc.stop()
         signal.signal(signal.SIGTERM, prev_handler)
         progress.done()
+    exit_codes = {spec.id: p.exitcode for spec, p in zip(devices, procs, strict=False)}
     report = build_report(scenario, out, events, pss_samples, up_s=up_s, wall_s=time.time() - t_wall0,
-                          interrupted=interrupted, plots=not args.no_plots)
+                          interrupted=interrupted, plots=not args.no_plots, exit_codes=exit_codes)
     report["services_cpu_s"] = services_cpu
     run_s = scenario.duration_s if not interrupted else None
     if run_s:

@@ -40,6 +40,7 @@ from v2p_mesh.j2735 import (
     VehicleSize,
     default_codec,
 )
+from v2p_mesh.j2735.peek import BsmCore, peek_bsm_core
 from v2p_mesh.mobility import (
     GpsNoise,
     Kinematics,
@@ -93,6 +94,19 @@ def history_points(crumbs: list[Breadcrumb], now: Breadcrumb) -> tuple[PathHisto
         pts.append(PathHistoryPoint(lat_offset_deg=dlat, lon_offset_deg=dlon, elevation_offset_m=0.0,
                                     time_offset_s=dt, speed_mps=c.speed_mps, heading_deg=c.heading_deg))
     return tuple(pts)
+
+
+def observation_from_core(core: BsmCore, sender: str, t_s: float) -> Observation | None:
+    """A vehicle's state from its BSMcoreData alone."""
+    if core.lat_deg is None or core.lon_deg is None:
+        return None
+    return Observation(
+        device_id=sender, kind="vehicle", t_s=t_s, lat_deg=core.lat_deg, lon_deg=core.lon_deg,
+        elev_m=core.elevation_m or 0.0, speed_mps=core.speed_mps or 0.0, heading_deg=core.heading_deg,
+        accel_long_mps2=core.accel_long_mps2 or 0.0, accel_lat_mps2=core.accel_lat_mps2 or 0.0,
+        accel_vert_mps2=core.accel_vert_mps2 or 0.0, yaw_rate_dps=core.yaw_rate_dps,
+        width_m=core.width_m or 1.8, length_m=core.length_m or 4.5, brake_applied=bool(core.wheel_brakes & 0x0F),
+        path_radius_m=radius_of(core.speed_mps or 0.0, core.yaw_rate_dps))
 
 
 def observation_from(msg: BasicSafetyMessage | PersonalSafetyMessage, sender: str, t_s: float) -> Observation | None:
@@ -228,18 +242,27 @@ class _DeviceLogic:
         return meta["msg_id"] == BSM_ID
 
     def _decode(self, got: Received, i: int) -> None:
+        """A BSM: its core data, read at fixed offsets (no module here needs another
+        vehicle's path history); a PSM: a full decode (see ``_psm``)."""
+        sender = got.sender(i)
+        row = got.meta[i]
+        t_s = (int(row["t_tx_ns"]) - self.start_ns) / 1e9
         try:
-            msg = self.codec.decode_frame(got.frame(i))
+            if int(row["msg_id"]) == BSM_ID:
+                obs = observation_from_core(peek_bsm_core(got.frame(i)), sender, t_s)
+            else:
+                obs = self._psm(got, i, sender, t_s)
         except CodecError:
             self.decode_errors += 1
             return
-        self.decoded += 1
-        sender = got.sender(i)
-        t_s = (int(got.meta[i]["t_tx_ns"]) - self.start_ns) / 1e9
-        obs = observation_from(msg, sender, t_s)
         if obs is not None:
             self.neighbours[sender] = obs
             self._observe(obs, t_s)
+
+    def _psm(self, got: Received, i: int, sender: str, t_s: float) -> Observation | None:
+        msg = self.codec.decode_frame(got.frame(i))
+        self.decoded += 1
+        return observation_from(msg, sender, t_s)
 
     def _observe(self, obs: Observation, t_s: float) -> None:
         raise NotImplementedError
@@ -296,6 +319,8 @@ class VehicleLogic(_DeviceLogic):
         self.width_m = spec.width_m or 1.8
         self.length_m = spec.length_m or 4.8
         self.relevance_m = 250.0
+        self.full_decode_every_s = 1.0
+        self._full: dict[str, Observation] = {}
         self._own_pos = (scenario.origin.lat_deg, scenario.origin.lon_deg)
 
     def _wanted(self, meta: np.ndarray) -> np.ndarray:
@@ -306,6 +331,25 @@ class VehicleLogic(_DeviceLogic):
     def _observe(self, obs: Observation, t_s: float) -> None:
         if obs.kind == "vru":
             self.safety.on_observation(obs, t_s)
+
+    def _psm(self, got: Received, i: int, sender: str, t_s: float) -> Observation | None:
+        """A VRU within reach: in full once per ``full_decode_every_s`` (type, 4-way
+        acceleration, path history and prediction, cluster), in between from the position,
+        speed and heading the frame carries (its metadata row, read by the shaper's peek)."""
+        last = self._full.get(sender)
+        if last is None or t_s - last.t_s >= self.full_decode_every_s:
+            obs = super()._psm(got, i, sender, t_s)
+            if obs is not None:
+                self._full[sender] = obs
+            return obs
+        row = got.meta[i]
+        lat, lon = float(row["lat_deg"]), float(row["lon_deg"])
+        if lat != lat or lon != lon:
+            return None
+        speed, heading = float(row["speed_mps"]), float(row["heading_deg"])
+        return msgspec.structs.replace(
+            last, t_s=t_s, lat_deg=lat, lon_deg=lon, speed_mps=0.0 if speed != speed else speed,
+            heading_deg=None if heading != heading else heading)
 
     def step(self, t_s: float, now_ns: int) -> StepResult:
         from v2p_mesh.congestion import PolicyInputs

@@ -75,7 +75,15 @@ def run_device(args: DeviceArgs) -> int:
 
 
 def device_entry(args: DeviceArgs) -> None:
-    """multiprocessing target: exit code 0 on success, 1 with one line on a V2PError."""
+    """multiprocessing target: exit code 0 on success, 1 with one line on a V2PError.
+
+    Output goes to ``OUT/logs/devices.log`` (one shared file, lines prefixed by device)."""
+    log_dir = Path(args.out_dir) / "logs"
+    log_dir.mkdir(parents=True, exist_ok=True)
+    fd = os.open(log_dir / "devices.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
     try:
         code = run_device(args)
     except V2PError as exc:
@@ -83,6 +91,11 @@ def device_entry(args: DeviceArgs) -> None:
         code = 1
     except KeyboardInterrupt:
         code = 130
+    except Exception:
+        import traceback
+
+        print(f"device {args.device_id}: crashed:\n{traceback.format_exc()}", file=sys.stderr, flush=True)
+        code = 2
     sys.exit(code)
 
 

@@ -31,7 +31,7 @@ class Histogram:
     def add(self, values_s: np.ndarray | list[float] | float) -> None:
         arr = np.atleast_1d(np.asarray(values_s, dtype=np.float64))
         if arr.size:
-            np.add.at(self.counts, self._index(arr), 1)
+            self.counts += np.bincount(self._index(arr), minlength=_NBINS)
 
     def merge(self, other: Histogram) -> None:
         self.counts += other.counts

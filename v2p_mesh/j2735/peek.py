@@ -14,6 +14,7 @@ from __future__ import annotations
 import msgspec
 
 from v2p_mesh.errors import CodecError
+from v2p_mesh.j2735.convert import _VERT_STEP
 
 _PSM_TYPES = ("unavailable", "aPEDESTRIAN", "aPEDALCYCLIST", "aPUBLICSAFETYWORKER", "anANIMAL")
 
@@ -138,3 +139,99 @@ def _peek_slow(frame: bytes) -> Peek:
         heading_deg=msg.heading_deg,
         basic_type=None if isinstance(msg, BasicSafetyMessage) else msg.basic_type,
     )
+
+
+class BsmCore(msgspec.Struct, frozen=True, kw_only=True):
+    """Every field of a BSM's BSMcoreData, in SI units (None = unavailable)."""
+
+    msg_cnt: int
+    temp_id: str
+    sec_mark_s: float | None
+    lat_deg: float | None
+    lon_deg: float | None
+    elevation_m: float | None
+    speed_mps: float | None
+    heading_deg: float | None
+    steering_angle_deg: float | None
+    accel_long_mps2: float | None
+    accel_lat_mps2: float | None
+    accel_vert_mps2: float | None
+    yaw_rate_dps: float
+    wheel_brakes: int  # the 5 BrakeAppliedStatus bits, bit 4 = unavailable ... bit 0 = rightRear
+    width_m: float
+    length_m: float
+    has_part_ii: bool
+
+
+def peek_bsm_core(frame: bytes) -> BsmCore:
+    """The whole BSMcoreData of a BSM MessageFrame without decoding Part II.
+
+    BSMcoreData has no optional fields and no extension marker, so every field sits at a
+    fixed bit offset: 293 bits after the BSM's extension and presence bits. A receiver
+    that needs a vehicle's state but not its path history (a phone's safety module) reads
+    it here in microseconds instead of a full decode. ``CodecError`` if it is not a BSM.
+    """
+    n = len(frame)
+    if n < 3:
+        raise CodecError(f"MessageFrame: truncated, {n} bytes")
+    b0 = frame[0]
+    length, offset = frame[2], 3
+    if b0 & 0x80 or (length & 0xC0) == 0xC0 or ((b0 << 8) | frame[1]) != 20:
+        return _core_slow(frame)
+    if length & 0x80:
+        if n < 4:
+            raise CodecError(f"MessageFrame: truncated, {n} bytes")
+        length, offset = ((length & 0x3F) << 8) | frame[3], 4
+    need = 37  # 3 + 293 = 296 bits
+    payload = frame[offset : offset + length]
+    if len(payload) < need:
+        raise CodecError(f"BasicSafetyMessage: truncated, {len(payload)} bytes")
+    v = int.from_bytes(payload[:need], "big")
+    # bit b (from the start) of the 296-bit value is at shift 295 - b
+    lat_raw = ((v >> 207) & 0x7FFFFFFF) - 900000000
+    lon_raw = ((v >> 175) & 0xFFFFFFFF) - 1799999999
+    elev = ((v >> 159) & 0xFFFF) - 4096
+    speed = (v >> 111) & 0x1FFF
+    heading = (v >> 96) & 0x7FFF
+    angle = ((v >> 88) & 0xFF) - 126
+    a_long = ((v >> 76) & 0xFFF) - 2000
+    a_lat = ((v >> 64) & 0xFFF) - 2000
+    a_vert = ((v >> 56) & 0xFF) - 127
+    yaw = ((v >> 40) & 0xFFFF) - 32767
+    return BsmCore(
+        msg_cnt=(v >> 286) & 0x7F,
+        temp_id=((v >> 254) & 0xFFFFFFFF).to_bytes(4, "big").hex(),
+        sec_mark_s=_sec((v >> 238) & 0xFFFF),
+        lat_deg=None if lat_raw == 900000001 else lat_raw / 1e7,
+        lon_deg=None if lon_raw == 1800000001 else lon_raw / 1e7,
+        elevation_m=None if elev == -4096 else elev / 10,
+        speed_mps=None if speed == 8191 else speed / 50,
+        heading_deg=None if heading == 28800 else heading / 80,
+        steering_angle_deg=None if angle == 127 else angle * 1.5,
+        accel_long_mps2=None if a_long == 2001 else a_long / 100,
+        accel_lat_mps2=None if a_lat == 2001 else a_lat / 100,
+        accel_vert_mps2=None if a_vert == -127 else a_vert * _VERT_STEP,
+        yaw_rate_dps=yaw / 100,
+        wheel_brakes=(v >> 35) & 0x1F,
+        width_m=((v >> 15) & 0x3FF) / 100,
+        length_m=((v >> 3) & 0xFFF) / 100,
+        has_part_ii=bool((v >> 294) & 1),
+    )
+
+
+def _core_slow(frame: bytes) -> BsmCore:
+    from v2p_mesh.j2735.codec import default_codec
+    from v2p_mesh.j2735.messages import BasicSafetyMessage
+
+    msg = default_codec().decode_frame(frame, allow_trailing=True)
+    if not isinstance(msg, BasicSafetyMessage):
+        raise CodecError(f"MessageFrame.messageId: {msg.msg_id} is not a BSM (20)")
+    names = ("leftFront", "leftRear", "rightFront", "rightRear")
+    bits = (0x10 if "unavailable" in msg.brakes.wheel_brakes else 0) | sum(
+        1 << (3 - i) for i, nm in enumerate(names) if nm in msg.brakes.wheel_brakes)
+    return BsmCore(
+        msg_cnt=msg.msg_cnt, temp_id=msg.temp_id, sec_mark_s=msg.sec_mark_s, lat_deg=msg.lat_deg,
+        lon_deg=msg.lon_deg, elevation_m=msg.elevation_m, speed_mps=msg.speed_mps, heading_deg=msg.heading_deg,
+        steering_angle_deg=msg.steering_angle_deg, accel_long_mps2=msg.accel.long_mps2,
+        accel_lat_mps2=msg.accel.lat_mps2, accel_vert_mps2=msg.accel.vert_mps2, yaw_rate_dps=msg.accel.yaw_rate_dps,
+        wheel_brakes=bits, width_m=msg.size.width_m, length_m=msg.size.length_m, has_part_ii=bool(msg.part_ii))
