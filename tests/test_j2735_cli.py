@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 from tests.j2735_helpers import load_samples
-
 from v2p_mesh.j2735 import bench as codec_bench
 from v2p_mesh.j2735 import default_codec
 from v2p_mesh.j2735.cli import decode_lines, encode_lines, main

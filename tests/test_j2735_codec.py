@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tests.j2735_helpers import load_samples
 
+from tests.j2735_helpers import load_samples
 from v2p_mesh.errors import CodecError, TrailingBytesError
 from v2p_mesh.j2735 import BasicSafetyMessage, J2735Codec, PersonalSafetyMessage, default_codec
 from v2p_mesh.j2735.compiler import BUILTIN_ASN, compile_modules

@@ -251,106 +251,124 @@ def psms(draw: st.DrawFn) -> PersonalSafetyMessage:
 
 # ----- strategies: anything, out of range and unsupported included ---------------------
 
-WILD_FLOAT = st.one_of(
+WILD = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(-1000.0, 1000.0),
     st.integers(-(2**40), 2**40),
-    st.sampled_from([0, 1, True, -1e-9, 1e300]),
+    st.sampled_from([None, 0, 1, True, -1e-9, 1e300, np.float32(0.5), "1.0"]),
 )
 
 
-def wild(s: st.SearchStrategy[Any]) -> st.SearchStrategy[Any]:
-    """Mostly the in-shape value, sometimes anything at all."""
-    return st.one_of(s, s, s, st.none(), WILD_FLOAT)
+def _replace(obj: Any, **changes: Any) -> Any:
+    return msgspec.structs.replace(obj, **changes)
 
 
 @st.composite
 def wild_points(draw: st.DrawFn) -> PathHistoryPoint:
+    """A point with, one time in three, one field set to anything."""
     p = draw(st.one_of(points(), DEVICE_POINTS))
-    return msgspec.structs.replace(
-        p,
-        lat_offset_deg=draw(wild(st.just(p.lat_offset_deg))),
-        elevation_offset_m=draw(wild(st.just(p.elevation_offset_m))),
-        time_offset_s=draw(wild(st.just(p.time_offset_s))),
-        speed_mps=draw(wild(st.just(p.speed_mps))),
-        heading_deg=draw(wild(st.just(p.heading_deg))),
+    if draw(st.integers(0, 2)) == 0:
+        field = draw(st.sampled_from(PathHistoryPoint.__struct_fields__[:5] + ("heading_deg",)))
+        p = _replace(p, **{field: draw(WILD)})
+    return p
+
+
+@st.composite
+def wild_histories(draw: st.DrawFn) -> PathHistory:
+    n = draw(st.sampled_from([0, 1, 2, 15, 23, 24]))
+    return PathHistory(
+        points=tuple(draw(st.lists(wild_points(), min_size=n, max_size=n))),
+        initial_position=draw(st.sampled_from([None, None, None, {"long": 0, "lat": 0}])),
+        gnss_status=draw(maybe(bit_names((*convert.GNSS_BITS, "bit9")))),
     )
+
+
+def _bsm_changes(draw: st.DrawFn, m: BasicSafetyMessage) -> dict[str, Any]:
+    what = draw(st.sampled_from([
+        "lat_deg", "lon_deg", "elevation_m", "speed_mps", "heading_deg", "steering_angle_deg",
+        "sec_mark_s", "msg_cnt", "temp_id", "transmission", "accel", "size", "brakes", "part_ii",
+        "extra_parts", "regional",
+    ]))  # fmt: skip
+    if what == "msg_cnt":
+        return {what: draw(st.sampled_from([128, -1, True, 5.0, np.int64(5)]))}
+    if what == "temp_id":
+        return {what: draw(st.sampled_from(["0a 1b 2c 3d", "ABCDEF01", "abc", "00", 7]))}
+    if what == "transmission":
+        return {what: draw(st.sampled_from(["bogus", 3, "unavailable"]))}
+    if what == "accel":
+        return {what: _replace(m.accel, **{draw(st.sampled_from(["long_mps2", "vert_mps2", "yaw_rate_dps"])): draw(WILD)})}  # fmt: skip
+    if what == "size":
+        return {what: VehicleSize(width_m=draw(WILD), length_m=4.5)}
+    if what == "brakes":
+        return {what: BrakeSystemStatus(wheel_brakes=draw(st.sampled_from([("bit7",), ("leftFront", "x"), ["leftRear"]])))}  # fmt: skip
+    if what == "part_ii":
+        vse = VehicleSafetyExtensions(
+            events=draw(maybe(bit_names(convert.EVENT_BITS))),
+            path_history=draw(wild_histories()),
+            path_prediction=draw(
+                maybe(st.builds(PathPrediction, radius_m=WILD, confidence_pct=WILD))
+            ),
+            lights=draw(maybe(bit_names((*convert.LIGHT_BITS, "bit11")))),
+        )
+        return {what: (vse,) * draw(st.sampled_from([1, 2, 9]))}
+    if what == "extra_parts":
+        extra = draw(st.sampled_from([
+            SupplementalVehicleExtensions(classification=3),
+            SpecialVehicleExtensions(),
+            RawPartII(part_id=70, value=b"\x00"),
+            RawPartII(part_id=5, value=bytearray(b"\x01")),
+            RawPartII(part_id=1, value=bytes(200)),
+        ]))  # fmt: skip
+        return {"part_ii": (*m.part_ii, extra)}
+    if what == "regional":
+        return {what: (RegionalExtension(region_id=1, value=b"\x00"),)}
+    return {what: draw(WILD)}
 
 
 @st.composite
 def wild_bsms(draw: st.DrawFn) -> BasicSafetyMessage:
+    """An in-shape BSM with up to two things set to anything."""
     m = draw(bsms())
-    n = draw(st.sampled_from([0, 1, 2, 15, 23, 24]))
-    history = PathHistory(
-        points=tuple(draw(st.lists(wild_points(), min_size=n, max_size=n))),
-        initial_position=draw(st.sampled_from([None, None, {"long": 0, "lat": 0}])),
-        gnss_status=draw(maybe(bit_names((*convert.GNSS_BITS, "bit9")))),
-    )
-    vse = VehicleSafetyExtensions(
-        events=draw(maybe(bit_names(convert.EVENT_BITS))),
-        path_history=history,
-        path_prediction=draw(maybe(PREDICTIONS)),
-        lights=draw(maybe(bit_names((*convert.LIGHT_BITS, "bit11")))),
-    )
-    extra = draw(
-        st.lists(
-            st.sampled_from(
-                [
-                    SupplementalVehicleExtensions(classification=3),
-                    SpecialVehicleExtensions(),
-                    RawPartII(part_id=70, value=b"\x00"),
-                    RawPartII(part_id=5, value=bytearray(b"\x01")),
-                    RawPartII(part_id=1, value=bytes(200)),
-                ]
-            ),
-            max_size=2,
-        )
-    )
-    return msgspec.structs.replace(
-        m,
-        msg_cnt=draw(st.one_of(st.just(m.msg_cnt), st.sampled_from([128, -1, True, 5.0]))),
-        temp_id=draw(st.one_of(st.just(m.temp_id), st.sampled_from(["0a 1b 2c 3d", "abc", "00"]))),
-        lat_deg=draw(wild(st.just(m.lat_deg))),
-        lon_deg=draw(wild(st.just(m.lon_deg))),
-        elevation_m=draw(wild(st.just(m.elevation_m))),
-        speed_mps=draw(wild(st.just(m.speed_mps))),
-        heading_deg=draw(wild(st.just(m.heading_deg))),
-        steering_angle_deg=draw(wild(st.just(m.steering_angle_deg))),
-        transmission=draw(st.sampled_from([m.transmission, "bogus", 3])),
-        accel=msgspec.structs.replace(m.accel, yaw_rate_dps=draw(wild(st.just(0.5)))),
-        size=VehicleSize(width_m=draw(wild(st.just(1.8))), length_m=draw(wild(st.just(4.6)))),
-        part_ii=(vse, *draw(st.lists(vehicle_safety(), max_size=1)), *extra)[
-            : draw(st.integers(0, 9))
-        ],
-        regional=draw(st.sampled_from([(), (), (RegionalExtension(region_id=1, value=b"\x00"),)])),
-    )
+    for _ in range(draw(st.integers(0, 2))):
+        m = _replace(m, **_bsm_changes(draw, m))
+    return m
+
+
+def _psm_changes(draw: st.DrawFn, m: PersonalSafetyMessage) -> dict[str, Any]:
+    what = draw(st.sampled_from([
+        "lat_deg", "lon_deg", "elevation_m", "speed_mps", "heading_deg", "sec_mark_s",
+        "basic_type", "path_history", "path_prediction", "cluster_size", "cluster_radius_m",
+        "propulsion", "use_state", "attachment_radius_m", "accel", "regional",
+        "position_regional",
+    ]))  # fmt: skip
+    if what == "basic_type":
+        return {what: draw(st.sampled_from(["aDOG", 1, "unavailable"]))}
+    if what == "path_history":
+        return {what: draw(wild_histories())}
+    if what == "path_prediction":
+        return {what: PathPrediction(radius_m=draw(WILD), confidence_pct=50.0)}
+    if what == "cluster_size":
+        return {what: draw(st.sampled_from(["huge", 2, "large"]))}
+    if what == "cluster_radius_m":
+        return {what: draw(st.sampled_from([101, -1, 7.6, 100.4, np.int64(9)]))}
+    if what == "propulsion":
+        return {what: draw(st.sampled_from([("human", "jetpack"), ("rocket", "x"), ["motor", "bicycle"]]))}  # fmt: skip
+    if what == "use_state":
+        return {what: draw(st.sampled_from([("bit12",), ("nonsense",), ("bit2",)]))}
+    if what == "accel":
+        return {what: AccelerationSet4Way(long_mps2=draw(WILD))}
+    if what in ("regional", "position_regional"):
+        return {what: (RegionalExtension(region_id=2, value=b"ab"),)}
+    return {what: draw(WILD)}
 
 
 @st.composite
 def wild_psms(draw: st.DrawFn) -> PersonalSafetyMessage:
+    """An in-shape PSM with up to two things set to anything."""
     m = draw(psms())
-    n = draw(st.sampled_from([0, 1, 5, 23, 24]))
-    return msgspec.structs.replace(
-        m,
-        basic_type=draw(st.sampled_from([m.basic_type, "aPEDESTRIAN", "aDOG", 1])),
-        lat_deg=draw(wild(st.just(m.lat_deg))),
-        elevation_m=draw(wild(st.just(m.elevation_m))),
-        speed_mps=draw(wild(st.just(m.speed_mps))),
-        heading_deg=draw(wild(st.just(m.heading_deg))),
-        path_history=draw(
-            st.one_of(st.none(), st.lists(wild_points(), min_size=n, max_size=n).map(
-                lambda pts: PathHistory(points=tuple(pts))
-            ))
-        ),  # fmt: skip
-        cluster_size=draw(st.sampled_from([m.cluster_size, "huge", None])),
-        cluster_radius_m=draw(st.sampled_from([m.cluster_radius_m, 101, -1, 7.6, None])),
-        propulsion=draw(st.sampled_from([m.propulsion, ("human", "jetpack"), ("rocket", "x")])),
-        use_state=draw(st.sampled_from([m.use_state, ("bit12",), ("nonsense",)])),
-        attachment_radius_m=draw(wild(st.just(m.attachment_radius_m))),
-        position_regional=draw(
-            st.sampled_from([None, None, (RegionalExtension(region_id=2, value=b""),)])
-        ),
-        regional=draw(st.sampled_from([None, None, (RegionalExtension(region_id=2, value=b"ab"),)])),
-    )
+    for _ in range(draw(st.integers(0, 2))):
+        m = _replace(m, **_psm_changes(draw, m))
+    return m
 
 
 # (strategy, property, examples by default); the slow-marked run multiplies the examples
@@ -367,12 +385,16 @@ PROPERTIES = {
 def test_random_messages(name, scale):
     """In shape: the fast path writes them, byte for byte. Any: it never writes other bytes."""
     strategy, check, examples = PROPERTIES[name]
+
+    def prop(msg: Any) -> None:
+        check(msg)
+
     run = settings(
         max_examples=examples * scale,
         deadline=None,
         suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
         database=None,
-    )(given(strategy())(lambda msg: None if check(msg) is None else None))
+    )(given(strategy())(prop))
     run()
 
 
@@ -485,7 +507,9 @@ def test_every_basic_type_and_heading(basic_type, heading):
 @pytest.mark.parametrize("size", ["unavailable", "small", "medium", "large"])
 @pytest.mark.parametrize("radius", [None, 0, 3, 100])
 def test_cluster_sizes(size, radius):
-    assert_fast_equals_slow(msgspec.structs.replace(PSM_MIN, cluster_size=size, cluster_radius_m=radius))
+    assert_fast_equals_slow(
+        msgspec.structs.replace(PSM_MIN, cluster_size=size, cluster_radius_m=radius)
+    )
 
 
 def test_unsupported_shapes_fall_back():
@@ -568,11 +592,11 @@ class _Recorder:
 
 
 @pytest.mark.parametrize(
-    ("scenario", "devices", "ticks"), [("outdoor-straight", None, 250), ("congestion-study", 24, 150)]
+    ("scenario", "devices", "ticks"),
+    [("outdoor-straight", None, 250), ("congestion-study", 24, 150)],
 )
 def test_device_logic_messages_are_byte_exact(scenario, devices, ticks):
     from devices.logic import make_logic
-
     from v2p_mesh.scenario import load_scenario
 
     sc = load_scenario(scenario)
@@ -595,6 +619,10 @@ def test_device_logic_messages_are_byte_exact(scenario, devices, ticks):
     with_history = 0
     for msg, data in sent:
         assert fastenc.encode_frame(msg) == data == slow(msg)
-        ph = msg.path_history if isinstance(msg, PersonalSafetyMessage) else msg.part_ii[0].path_history
+        ph = (
+            msg.path_history
+            if isinstance(msg, PersonalSafetyMessage)
+            else msg.part_ii[0].path_history
+        )
         with_history += ph is not None and len(ph.points) > 1
     assert with_history > len(sent) // 2

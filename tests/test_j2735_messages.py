@@ -6,8 +6,8 @@ import msgspec
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tests.j2735_helpers import assert_quantised_equal
 
+from tests.j2735_helpers import assert_quantised_equal
 from v2p_mesh.errors import CodecError
 from v2p_mesh.j2735 import (
     AccelerationSet4Way,

@@ -4,7 +4,15 @@ import numpy as np
 import pytest
 
 from devices.clock import TickClock
-from v2p_mesh.delivery import FRAME_DTYPE, TxHeader, build_delivery, decode_delivery, decode_tx_header, encode_tx_header, for_receiver
+from v2p_mesh.delivery import (
+    FRAME_DTYPE,
+    TxHeader,
+    build_delivery,
+    decode_delivery,
+    decode_tx_header,
+    encode_tx_header,
+    for_receiver,
+)
 from v2p_mesh.errors import CodecError
 from v2p_mesh.histogram import Histogram
 from v2p_mesh.path_history import Breadcrumb, PathHistoryBuilder

@@ -11,7 +11,6 @@ Headings are compass headings as in J2735: clockwise from north, 0 = north, 90 =
 from __future__ import annotations
 
 import math
-
 from typing import Any
 
 import msgspec

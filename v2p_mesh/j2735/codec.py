@@ -30,8 +30,8 @@ from typing import Any
 from asn1tools.codecs import uper
 
 from v2p_mesh.errors import CodecError, TrailingBytesError
-from v2p_mesh.j2735 import convert
-from v2p_mesh.j2735.compiler import compile_modules
+from v2p_mesh.j2735 import convert, fastenc
+from v2p_mesh.j2735.compiler import BUILTIN_ASN, compile_modules
 from v2p_mesh.j2735.messages import BasicSafetyMessage, Message, PersonalSafetyMessage
 
 BSM_ID = 20
@@ -87,6 +87,10 @@ class J2735Codec:
 
     def __init__(self, asn_files: Sequence[str | Path] | None = None) -> None:
         modules = compile_modules(asn_files)
+        # fastenc writes the built-in module's layout, so only that module may use it.
+        self.fast_encoder = not asn_files or [Path(p).resolve() for p in asn_files] == [
+            BUILTIN_ASN.resolve()
+        ]
         self._frame = _lookup(modules, "MessageFrame")
         self._messages = {mid: _lookup(modules, name) for mid, name in MESSAGE_TYPES.items()}
         self._part_ii = {pid: _lookup(modules, name) for pid, name in PART_II_TYPES.items()}
@@ -230,7 +234,15 @@ class J2735Codec:
         )
 
     def encode_frame(self, msg: Message) -> bytes:
-        """MessageFrame bytes of a typed BSM or PSM."""
+        """MessageFrame bytes of a typed BSM or PSM.
+
+        With the built-in module, the shapes ``fastenc`` covers are written by hand (same
+        bytes, several times faster); the rest, and every error, go through asn1tools.
+        """
+        if self.fast_encoder:
+            data = fastenc.encode_frame(msg)
+            if data is not None:
+                return data
         return self.wrap_frame(msg.msg_id, self.encode_message(msg))
 
     def decode_frame(self, data: bytes, allow_trailing: bool = False) -> Message:
