@@ -120,6 +120,8 @@ class _Raw:
 def run(number: int, repeat: int, codec: J2735Codec | None = None) -> list[dict[str, Any]]:
     """One row per message: us/msg for raw and typed encode and decode, peek vs full decode."""
     codec = codec or default_codec()
+    slow = J2735Codec()
+    slow.fast_encoder = False  # the typed classes through asn1tools, as the issue's target measures
     raw = _Raw()
     rows = []
     for name, msg in sample_messages().items():
@@ -130,7 +132,8 @@ def run(number: int, repeat: int, codec: J2735Codec | None = None) -> list[dict[
         assert raw.encode(msg_id, value) == data
         cases: dict[str, Callable[[], object]] = {
             "raw_encode": functools.partial(raw.encode, msg_id, value),
-            "typed_encode": functools.partial(codec.encode_frame, msg),
+            "typed_encode": functools.partial(slow.encode_frame, msg),
+            "fast_encode": functools.partial(codec.encode_frame, msg),
             "raw_decode": functools.partial(raw.decode, data),
             "typed_decode": functools.partial(codec.decode_frame, data),
             "peek": functools.partial(peek, data),
@@ -152,12 +155,15 @@ def main(argv: Sequence[str]) -> int:
     )
     args = parser.parse_args(list(argv))
     rows = run(args.number, args.repeat)
-    print(f"{'message':<11} {'bytes':>5} | {'encode us raw':>13} {'typed':>7} {'ratio':>6} | "
+    print("us per message; 'typed' = the typed classes through asn1tools, 'fast' = the typed classes "
+          "through the hand-written encoder devices use")
+    print(f"{'message':<11} {'bytes':>5} | {'encode us raw':>13} {'typed':>7} {'ratio':>6} {'fast':>6} | "
           f"{'decode us raw':>13} {'typed':>7} {'ratio':>6} | {'peek us':>7} {'x faster':>8}")  # fmt: skip
     for r in rows:
         print(
             f"{r['message']:<11} {r['bytes']:>5} | {r['raw_encode']:>13.1f} {r['typed_encode']:>7.1f} "
-            f"{r['typed_encode'] / r['raw_encode']:>6.2f} | {r['raw_decode']:>13.1f} {r['typed_decode']:>7.1f} "
-            f"{r['typed_decode'] / r['raw_decode']:>6.2f} | {r['peek']:>7.2f} {r['typed_decode'] / r['peek']:>8.0f}"
+            f"{r['typed_encode'] / r['raw_encode']:>6.2f} {r['fast_encode']:>6.1f} | {r['raw_decode']:>13.1f} "
+            f"{r['typed_decode']:>7.1f} {r['typed_decode'] / r['raw_decode']:>6.2f} | {r['peek']:>7.2f} "
+            f"{r['typed_decode'] / r['peek']:>8.0f}"
         )
     return 0
