@@ -210,9 +210,6 @@ class Shaper:
             self.air.set_position(idx, h.e_m, h.n_m)
             self._set_cell(idx, cell)
             t_ready = (h.t_ns - self.start_ns) / 1e9
-            if t_ready < self._last_until_s:
-                self.stats.tx_late += 1
-                t_ready = self._last_until_s
             ref = self._next_ref
             self._next_ref += 1
             self._frames[ref] = FrameRec(
@@ -226,7 +223,22 @@ class Shaper:
                           tx_dbm=h.tx_dbm, e_m=h.e_m, n_m=h.n_m, ref=ref))
             self.stats.tx_received += 1
         txs.sort(key=lambda t: t.t_ready_s)
-        return txs
+        return self._place_late(txs)
+
+    def _place_late(self, txs: list[Any]) -> list[Any]:
+        """Frames that reach the shaper after their window was resolved (the machine fell
+        behind) go on the air in the open window, in their order and spread over it as they
+        were spread in time, not stacked on one instant (which would manufacture collisions)."""
+        cut = self._last_until_s
+        late = [t for t in txs if t.t_ready_s < cut]
+        if not late:
+            return txs
+        self.stats.tx_late += len(late)
+        span = max(late[-1].t_ready_s - late[0].t_ready_s, 1e-9)
+        width = max(self.quantum_ns / 1e9, 1e-3)
+        t0 = late[0].t_ready_s
+        placed = [t._replace(t_ready_s=cut + min(width, (t.t_ready_s - t0) * width / span) * 0.999) for t in late]
+        return sorted(placed + [t for t in txs if t.t_ready_s >= cut], key=lambda t: t.t_ready_s)
 
     # -- one quantum -------------------------------------------------------------------------
     def step(self, now_ns: int) -> None:

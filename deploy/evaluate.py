@@ -27,24 +27,68 @@ DEFAULT_SCENARIO = "congestion-study"
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="v2p evaluate", description="run the paper's evaluations")
     sub = p.add_subparsers(dest="study", metavar="STUDY", required=True)
-    c = sub.add_parser("congestion", help="the congestion study (PAPER.md Table 2, Figs. 12-13), one run per policy",
-                       description=__doc__.splitlines()[0])
-    c.add_argument("--policies", default="fixed,j2945,etsi-dcc,paper", metavar="P1,P2,...",
-                   help="phone transmit policies to compare (default: fixed,j2945,etsi-dcc,paper)")
-    c.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE",
-                   help="scenario override for every run, e.g. --set groups.0.count=100 (repeatable)")
+    c = sub.add_parser(
+        "congestion",
+        help="the congestion study (PAPER.md Table 2, Figs. 12-13), one run per policy",
+        description=__doc__.splitlines()[0],
+    )
+    c.add_argument(
+        "--policies",
+        default="fixed,j2945,etsi-dcc,paper",
+        metavar="P1,P2,...",
+        help="phone transmit policies to compare (default: fixed,j2945,etsi-dcc,paper)",
+    )
+    c.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="scenario override for every run, e.g. --set groups.0.count=100 (repeatable)",
+    )
     c.add_argument("--duration", type=float, metavar="S", help="scenario duration in seconds")
-    c.add_argument("--out", metavar="DIR", help="output directory (default: runs/congestion-eval-<time>)")
-    c.add_argument("--scenario", default=DEFAULT_SCENARIO, metavar="NAME|PATH",
-                   help=f"scenario to run (default: {DEFAULT_SCENARIO})")
-    c.add_argument("--tolerance", type=float, default=None, metavar="S",
-                   help="an imminent warning this much after the reference's onset is still on time (default 0.5)")
-    c.add_argument("--full-reference", action="store_true",
-                   help="compute the noiseless reference on every VRU (slow) instead of those that can come near")
+    c.add_argument(
+        "--out", metavar="DIR", help="output directory (default: runs/congestion-eval-<time>)"
+    )
+    c.add_argument(
+        "--scenario",
+        default=DEFAULT_SCENARIO,
+        metavar="NAME|PATH",
+        help=f"scenario to run (default: {DEFAULT_SCENARIO})",
+    )
+    c.add_argument(
+        "--tolerance",
+        type=float,
+        default=None,
+        metavar="S",
+        help="an imminent warning this much after the reference's onset is still on time (default 0.5)",
+    )
+    c.add_argument(
+        "--full-reference",
+        action="store_true",
+        help="compute the noiseless reference on every VRU (slow) instead of those that can come near",
+    )
     c.add_argument("--shapers", type=int, default=1, help="shaper processes per run")
-    c.add_argument("--start-timeout", type=float, default=180.0, metavar="S",
-                   help="how long each run may take to bring every device up")
-    c.add_argument("--quiet", action="store_true", help="no per-run progress (the table is still printed)")
+    c.add_argument(
+        "--start-timeout",
+        type=float,
+        default=180.0,
+        metavar="S",
+        help="how long each run may take to bring every device up",
+    )
+    c.add_argument(
+        "--reuse",
+        action="store_true",
+        help="evaluate OUT/<policy>/ again where a finished run (report.json) is already there",
+    )
+    c.add_argument(
+        "--plots",
+        action="store_true",
+        help="also draw each run's per-device safety figures (slow with hundreds of devices)",
+    )
+    c.add_argument(
+        "--quiet", action="store_true", help="no per-run progress (the table is still printed)"
+    )
     return p
 
 
@@ -60,7 +104,13 @@ def _read_devices(run_dir: Path) -> list[dict[str, Any]]:
         except (OSError, ValueError):
             continue
         # traces and histograms are large and not needed for the table
-        out.append({k: v for k, v in d.items() if k not in ("trace", "latency_hist", "model_latency_hist", "cbp_series")})
+        out.append(
+            {
+                k: v
+                for k, v in d.items()
+                if k not in ("trace", "latency_hist", "model_latency_hist", "cbp_series")
+            }
+        )
     return out
 
 
@@ -98,53 +148,99 @@ def congestion(args: argparse.Namespace) -> int:
     tolerance = ev.TOLERANCE_S if args.tolerance is None else args.tolerance
     if tolerance < 0:
         raise ConfigError(f"--tolerance must be >= 0 seconds, got {tolerance}")
-    common = list(args.overrides) + ([f"duration_s={args.duration}"] if args.duration is not None else [])
+    common = list(args.overrides) + (
+        [f"duration_s={args.duration}"] if args.duration is not None else []
+    )
     # the first policy's scenario checks the overrides before anything starts
     scenario = load_scenario(args.scenario, ev.policy_overrides(policies[0]) + common)
-    out = Path(args.out) if args.out else Path("runs") / f"congestion-eval-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("runs") / f"congestion-eval-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
     out.mkdir(parents=True, exist_ok=True)
     n_veh = sum(1 for d in scenario.devices if d.kind == "vehicle")
     n_vru = len(scenario.devices) - n_veh
-    _say(f"v2p evaluate congestion: {scenario.name}, {n_vru} VRUs + {n_veh} vehicles, {scenario.duration_s:g} s, "
-         f"policies {', '.join(policies)}, out {out}")
+    _say(
+        f"v2p evaluate congestion: {scenario.name}, {n_vru} VRUs + {n_veh} vehicles, {scenario.duration_s:g} s, "
+        f"policies {', '.join(policies)}, out {out}"
+    )
 
     ref_events, ref_info = ev.reference_imminent(scenario, prune=not args.full_reference)
     expected = ev.expected_imminent(ref_events)
-    (out / "reference_imminent.json").write_text(json.dumps({"info": ref_info, "events": ref_events}, indent=1))
-    _say(f"noiseless reference: {len(expected)} expected imminent warnings (both sides) from "
-         f"{ref_info['candidates']}/{ref_info['vrus']} VRUs that can come near a vehicle path, {ref_info['runtime_s']:.1f} s")
+    (out / "reference_imminent.json").write_text(
+        json.dumps({"info": ref_info, "events": ref_events}, indent=1)
+    )
+    _say(
+        f"noiseless reference: {len(expected)} expected imminent warnings (both sides) from "
+        f"{ref_info['candidates']}/{ref_info['vrus']} VRUs that can come near a vehicle path, {ref_info['runtime_s']:.1f} s"
+    )
 
     rows: list[dict[str, Any]] = []
     per_tables: dict[str, ev.PerTable] = {}
     cbp: dict[str, Any] = {}
     for i, policy in enumerate(policies, 1):
         run_dir = out / policy
-        argv = [args.scenario, "--out", str(run_dir), "--shapers", str(args.shapers),
-                "--start-timeout", str(args.start_timeout)]
+        argv = [
+            args.scenario,
+            "--out",
+            str(run_dir),
+            "--shapers",
+            str(args.shapers),
+            "--start-timeout",
+            str(args.start_timeout),
+        ]
         for o in ev.policy_overrides(policy) + list(args.overrides):
             argv += ["--set", o]
         if args.duration is not None:
             argv += ["--duration", str(args.duration)]
+        if not args.plots:
+            argv.append("--no-plots")  # per-device Fig. 6-8 plots: most of a big run's report time
         if args.quiet:
             argv.append("--quiet")
-        _say(f"[{i}/{len(policies)}] policy {policy}: running into {run_dir}")
         t0 = time.monotonic()
-        try:
-            report = run_scenario(parse_args(argv))
-        except V2PError as exc:
-            _say(f"[{i}/{len(policies)}] policy {policy}: failed: {exc}")
-            rows.append({"policy": policy, "run_dir": str(run_dir), "error": str(exc)})
-            continue
-        tab = ev.per_table_from_rows(ev.read_csv_rows(run_dir / "per_vs_distance.csv"))
-        per_tables[policy] = tab
-        cbp[policy] = ev.cbp_series_from_rows(ev.read_csv_rows(run_dir / "cbp_vs_time.csv"))
+        if args.reuse and (run_dir / "report.json").exists():
+            _say(f"[{i}/{len(policies)}] policy {policy}: reusing {run_dir}")
+            report = json.loads((run_dir / "report.json").read_text())
+            if (report.get("devices"), report.get("duration_s")) != (
+                len(scenario.devices),
+                scenario.duration_s,
+            ):
+                raise ConfigError(
+                    f"--reuse: {run_dir} holds a run of {report.get('devices')} devices for "
+                    f"{report.get('duration_s')} s, not {len(scenario.devices)} for {scenario.duration_s:g} s"
+                )
+        else:
+            _say(f"[{i}/{len(policies)}] policy {policy}: running into {run_dir}")
+            try:
+                report = run_scenario(parse_args(argv))
+            except V2PError as exc:
+                _say(f"[{i}/{len(policies)}] policy {policy}: failed: {exc}")
+                rows.append({"policy": policy, "run_dir": str(run_dir), "error": str(exc)})
+                continue
         outcome = ev.safety_outcome(expected, _read_events(run_dir), tolerance)
-        row = ev.policy_row(policy, report, _read_devices(run_dir), tab, outcome)
+        if (run_dir / "per_vs_distance.csv").exists() and (run_dir / "cbp_vs_time.csv").exists():
+            tab = ev.per_table_from_rows(ev.read_csv_rows(run_dir / "per_vs_distance.csv"))
+            per_tables[policy] = tab
+            cbp[policy] = ev.cbp_series_from_rows(ev.read_csv_rows(run_dir / "cbp_vs_time.csv"))
+            row = ev.policy_row(policy, report, _read_devices(run_dir), tab, outcome)
+        else:
+            # the shaper did not hand over its metrics (e.g. killed while still draining a
+            # backlog): keep the device-side numbers, but the row has no channel figures
+            row = ev.policy_row(
+                policy, report, _read_devices(run_dir), ev.empty_per_table(), outcome
+            )
+            row["error"] = (
+                f"the run wrote no channel metrics (shaper did not finish; see {run_dir / 'logs'})"
+            )
+            _say(f"[{i}/{len(policies)}] policy {policy}: {row['error']}")
         row["run_dir"] = str(run_dir)
         rows.append(row)
-        _say(f"[{i}/{len(policies)}] policy {policy}: done in {time.monotonic() - t0:.0f} s, CBP mean "
-             f"{100 * (row['cbp_mean'] or 0):.2f} %, PSMs {row['psm_sent']}, imminent missed "
-             f"{row['imminent_missed']}/{row['imminent_expected']}, tick misses {100 * (row['tick_miss_ratio'] or 0):.1f} %")
+        _say(
+            f"[{i}/{len(policies)}] policy {policy}: done in {time.monotonic() - t0:.0f} s, CBP mean "
+            f"{100 * (row['cbp_mean'] or 0):.2f} %, PSMs {row['psm_sent']}, imminent missed "
+            f"{row['imminent_missed']}/{row['imminent_expected']}, tick misses {100 * (row['tick_miss_ratio'] or 0):.1f} %"
+        )
         if report.get("interrupted"):
             _say("interrupted: evaluating the runs done so far")
             break
@@ -153,18 +249,29 @@ def congestion(args: argparse.Namespace) -> int:
     if per_tables:
         ev.write_per_csv(out / "per_vs_distance_all.csv", per_tables)
         ev.write_cbp_csv(out / "cbp_vs_time_all.csv", cbp)
-        ev.plot_per_vs_distance(out / "per_vs_distance.png", per_tables, f"PER vs distance, all senders ({size})")
+        ev.plot_per_vs_distance(
+            out / "per_vs_distance.png", per_tables, f"PER vs distance, all senders ({size})"
+        )
         ev.plot_cbp_vs_time(out / "cbp_vs_time.png", cbp, f"Mean CBP vs time ({size})")
     table = ev.format_table(rows)
-    overloaded = [r["policy"] for r in rows if (r.get("tick_miss_ratio") or 0) > 0.05]
+    overloaded = [
+        r["policy"]
+        for r in rows
+        if (r.get("tick_miss_ratio") or 0) > 0.05
+        or (r.get("tx_reached_shaper") or 1.0) < 0.95
+        or (r.get("rx_reached_devices") or 1.0) < 0.9
+    ]
     notes = [
         f"Scenario {scenario.name}: {size}; overrides: {' '.join(common) or 'none'}.",
         f"PER: {ev.PER_DEFINITION}.",
         f"Safety: {ev.SAFETY_DEFINITION}; tolerance {tolerance:g} s.",
     ]
     if overloaded:
-        notes.append(f"Warning: device processes missed more than 5 % of their ticks under {', '.join(overloaded)}: "
-                     "the machine could not keep up and those numbers are not the channel's alone.")
+        notes.append(
+            f"Warning: under {', '.join(overloaded)} the devices missed more than 5 % of their ticks, or "
+            "less than 95 % of the sends reached the shaper, or less than 90 % of its deliveries reached a "
+            "device: the machine could not keep up and those numbers are not the channel's alone."
+        )
     md = "\n".join([f"# Congestion study ({size})", "", table, "", *(f"- {n}" for n in notes), ""])
     (out / "evaluation.md").write_text(md)
     doc = {

@@ -265,7 +265,8 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
             transport.close()
         services_cpu = {svc.name: _cpu_s(svc.pid) for svc in services}
         for svc in reversed(services):
-            svc.stop()
+            # a shaper that fell behind still writes its channel metrics: give it time
+            svc.stop(timeout_s=60.0 if svc.name.startswith("shaper") else 10.0)
         signal.signal(signal.SIGTERM, prev_handler)
         progress.done()
     exit_codes = {spec.id: p.exitcode for spec, p in zip(devices, procs, strict=False)}

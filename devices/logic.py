@@ -439,6 +439,8 @@ class PhoneLogic(_DeviceLogic):
         from v2p_mesh.channel import path_loss_db
 
         cfg = self.scenario.channel
+        if cfg.model == "disc":
+            return cfg.tx_power_phone_dbm  # a fixed-range channel: power does not set the range
         loss = float(np.asarray(path_loss_db(np.array([max(range_m, 1.0)]), cfg))[0])
         return min(cfg.tx_power_phone_dbm, cfg.sensitivity_dbm + loss + 3.0)
 
@@ -446,11 +448,15 @@ class PhoneLogic(_DeviceLogic):
         if self.policy_name not in ("paper", "j2945"):
             return
         t = (now_ns - self.start_ns) / 1e9
+        here = self._last_reported
         for got, _recv in batch:
             m = got.meta
             if not len(m):
                 continue
-            for i in np.flatnonzero(m["msg_id"] == PSM_ID).tolist():
+            wanted = m["msg_id"] == PSM_ID
+            if here is not None:  # the policies look at VRUs within 100 m: filter in numpy first
+                wanted &= self._near(m, here[0], here[1], 110.0)
+            for i in np.flatnonzero(wanted).tolist():
                 row = m[i]
                 self._vru_rows[got.sender(i)] = (float(row["lat_deg"]), float(row["lon_deg"]),
                                                  float(row["speed_mps"]), float(row["heading_deg"]), t)

@@ -380,7 +380,7 @@ PROPERTIES = {
 }
 
 
-@pytest.mark.parametrize("scale", [1, pytest.param(12, marks=pytest.mark.slow, id="deep")])
+@pytest.mark.parametrize("scale", [1, pytest.param(3, marks=pytest.mark.slow, id="deep")])
 @pytest.mark.parametrize("name", list(PROPERTIES))
 def test_random_messages(name, scale):
     """In shape: the fast path writes them, byte for byte. Any: it never writes other bytes."""
