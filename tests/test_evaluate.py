@@ -23,15 +23,48 @@ def per_rows(spec: dict[str, list[tuple[int, int]]], bin_m: float = 50.0) -> lis
     for kind, cells in spec.items():
         for b, (att, rec) in enumerate(cells):
             per = "nan" if att == 0 else f"{1 - rec / att:.6f}"
-            rows.append({"bin_lo_m": f"{b * bin_m:g}", "bin_hi_m": f"{(b + 1) * bin_m:g}", "tx_kind": kind,
-                         "attempts": str(att), "received": str(rec), "per": per})
+            rows.append(
+                {
+                    "bin_lo_m": f"{b * bin_m:g}",
+                    "bin_hi_m": f"{(b + 1) * bin_m:g}",
+                    "tx_kind": kind,
+                    "attempts": str(att),
+                    "received": str(rec),
+                    "per": per,
+                }
+            )
     return rows
 
 
 # bins 0-50, 50-100, ..., 550-600 m
-VEH = [(10, 10), (10, 9), (10, 8), (10, 7), (10, 6), (10, 5), (10, 4), (10, 3), (10, 2), (10, 1), (10, 0), (0, 0)]
-PHO = [(100, 100), (100, 90), (100, 70), (100, 60), (100, 50), (100, 40), (100, 30), (100, 20), (100, 10),
-       (100, 5), (100, 0), (0, 0)]
+VEH = [
+    (10, 10),
+    (10, 9),
+    (10, 8),
+    (10, 7),
+    (10, 6),
+    (10, 5),
+    (10, 4),
+    (10, 3),
+    (10, 2),
+    (10, 1),
+    (10, 0),
+    (0, 0),
+]
+PHO = [
+    (100, 100),
+    (100, 90),
+    (100, 70),
+    (100, 60),
+    (100, 50),
+    (100, 40),
+    (100, 30),
+    (100, 20),
+    (100, 10),
+    (100, 5),
+    (100, 0),
+    (0, 0),
+]
 
 
 def test_per_at_pools_the_bins_around_the_distance_and_all_kinds() -> None:
@@ -56,59 +89,125 @@ def test_per_table_rejects_a_bad_row() -> None:
     with pytest.raises(ConfigError, match="received 6 > attempts 5"):
         ev.per_table_from_rows(rows)
     with pytest.raises(ConfigError, match="bad row"):
-        ev.per_table_from_rows([{"bin_lo_m": "0", "bin_hi_m": "50", "tx_kind": "phone", "attempts": "x", "received": "0"}])
+        ev.per_table_from_rows(
+            [
+                {
+                    "bin_lo_m": "0",
+                    "bin_hi_m": "50",
+                    "tx_kind": "phone",
+                    "attempts": "x",
+                    "received": "0",
+                }
+            ]
+        )
 
 
 def imm(t: float, side: str, device: str, target: str, onset: bool = True) -> dict[str, object]:
-    return {"t_s": t, "side": side, "device": device, "target": target, "kind": "imminent", "onset": onset,
-            "cleared": not onset}
+    return {
+        "t_s": t,
+        "side": side,
+        "device": device,
+        "target": target,
+        "kind": "imminent",
+        "onset": onset,
+        "cleared": not onset,
+    }
 
 
 def test_safety_outcome_counts_missed_late_cleared_and_false_warnings() -> None:
-    expected = ev.expected_imminent([
-        imm(5.0, "vehicle", "veh1", "ped1"), imm(7.0, "vehicle", "veh1", "ped1"),  # first onset counts
-        imm(5.0, "phone", "ped1", "veh1"),
-        imm(6.0, "vehicle", "veh2", "ped2"),
-        imm(6.0, "phone", "ped2", "veh2"),
-        imm(8.0, "phone", "ped3", "veh1"),
-        {"t_s": 1.0, "side": "vehicle", "device": "veh1", "target": "ped9", "kind": "advisory", "onset": True},
-    ])
+    expected = ev.expected_imminent(
+        [
+            imm(5.0, "vehicle", "veh1", "ped1"),
+            imm(7.0, "vehicle", "veh1", "ped1"),  # first onset counts
+            imm(5.0, "phone", "ped1", "veh1"),
+            imm(6.0, "vehicle", "veh2", "ped2"),
+            imm(6.0, "phone", "ped2", "veh2"),
+            imm(8.0, "phone", "ped3", "veh1"),
+            {
+                "t_s": 1.0,
+                "side": "vehicle",
+                "device": "veh1",
+                "target": "ped9",
+                "kind": "advisory",
+                "onset": True,
+            },
+        ]
+    )
     assert expected[("vehicle", "veh1", "ped1")] == 5.0 and len(expected) == 5
     run = [
         imm(5.3, "vehicle", "veh1", "ped1"),  # on time (0.3 s late)
-        imm(4.0, "phone", "ped1", "veh1"), imm(4.5, "phone", "ped1", "veh1", onset=False),  # cleared before 5.0
+        imm(4.0, "phone", "ped1", "veh1"),
+        imm(4.5, "phone", "ped1", "veh1", onset=False),  # cleared before 5.0
         imm(6.6, "vehicle", "veh2", "ped2"),  # too late
         imm(2.0, "phone", "ped2", "veh2"),  # early and still active at 6.0: on time
         # ped3: nothing
         imm(3.0, "vehicle", "veh1", "ped7"),  # not expected: false
-        {"t_s": 5.0, "side": "phone", "device": "ped3", "target": "veh1", "kind": "advisory", "onset": True},
+        {
+            "t_s": 5.0,
+            "side": "phone",
+            "device": "ped3",
+            "target": "veh1",
+            "kind": "advisory",
+            "onset": True,
+        },
     ]
     out = ev.safety_outcome(expected, run, tolerance_s=0.5)
     assert out["imminent_expected"] == 5
     assert out["imminent_expected_vehicle"] == 2 and out["imminent_expected_phone"] == 3
     assert out["imminent_missed"] == 3
     assert out["imminent_missed_vehicle"] == 1 and out["imminent_missed_phone"] == 2
-    assert {(m["device"], m["target"]) for m in out["missed"]} == {("veh2", "ped2"), ("ped1", "veh1"), ("ped3", "veh1")}
+    assert {(m["device"], m["target"]) for m in out["missed"]} == {
+        ("veh2", "ped2"),
+        ("ped1", "veh1"),
+        ("ped3", "veh1"),
+    }
     assert out["false_imminent"] == 1 and out["false_imminent_vehicle"] == 1
     assert out["imminent_delay_max_s"] == pytest.approx(0.3)
     # a longer tolerance takes the late one
     assert ev.safety_outcome(expected, run, tolerance_s=1.0)["imminent_missed"] == 2
 
 
-def synthetic_run(psm_per_phone: int, cbp: float) -> tuple[dict[str, object], list[dict[str, object]]]:
+def synthetic_run(
+    psm_per_phone: int, cbp: float
+) -> tuple[dict[str, object], list[dict[str, object]]]:
     report = {
-        "channel": {"cbp_mean": cbp, "cbp_max": 2 * cbp, "delivered": 1234,
-                    "per_within_max_distance": {"vehicle": 0.2, "phone": 0.4}},
-        "tick_miss_ratio": 0.01, "latency_ms": {"p50": 1.0, "p99": 9.0}, "wall_s": 12.0,
-        "shapers": [{"tx_late": 3}, {"tx_late": 4}],
+        "channel": {
+            "cbp_mean": cbp,
+            "cbp_max": 2 * cbp,
+            "delivered": 1234,
+            "per_within_max_distance": {"vehicle": 0.2, "phone": 0.4},
+        },
+        "tick_miss_ratio": 0.01,
+        "latency_ms": {"p50": 1.0, "p99": 9.0},
+        "wall_s": 12.0,
+        "messages_sent": 500,
+        "messages_received": 617,
+        "shapers": [{"tx_late": 3, "tx_received": 200}, {"tx_late": 4, "tx_received": 250}],
     }
     devices: list[dict[str, object]] = [
-        {"device": "veh1", "kind": "vehicle", "sent": 100, "psm_received": 50, "bsm_received": 90},
+        {
+            "device": "veh1",
+            "kind": "vehicle",
+            "sent": 100,
+            "psm_received": 50,
+            "bsm_received": 90,
+            "ticks": 150,
+            "ticks_missed": 50,
+        },
         {"device": "veh2", "kind": "vehicle", "sent": 100, "psm_received": 70, "bsm_received": 90},
     ]
     for i, e in enumerate((1000.0, 2000.0, 3000.0)):
-        devices.append({"device": f"ped{i}", "kind": "phone", "sent": psm_per_phone, "psm_sent": psm_per_phone,
-                        "bsm_received": 100 + i, "psm_received": 5, "energy_j_per_hour": e})
+        devices.append(
+            {
+                "device": f"ped{i}",
+                "kind": "phone",
+                "sent": psm_per_phone,
+                "psm_sent": psm_per_phone,
+                "bsm_received": 100 + i,
+                "psm_received": 5,
+                "energy_j_per_hour": e,
+            }
+        )
     return report, devices
 
 
@@ -118,7 +217,9 @@ def test_policy_row_and_table_from_synthetic_runs() -> None:
     rows = []
     for policy, n, cbp in (("fixed", 100, 0.30), ("paper", 40, 0.12)):
         report, devices = synthetic_run(n, cbp)
-        outcome = ev.safety_outcome(expected, [imm(5.1, "vehicle", "veh1", "ped1")] if policy == "fixed" else [])
+        outcome = ev.safety_outcome(
+            expected, [imm(5.1, "vehicle", "veh1", "ped1")] if policy == "fixed" else []
+        )
         rows.append(ev.policy_row(policy, report, devices, tab, outcome))
     fixed, paper = rows
     assert fixed["psm_sent"] == 300 and paper["psm_sent"] == 120
@@ -130,21 +231,44 @@ def test_policy_row_and_table_from_synthetic_runs() -> None:
     assert fixed["bsm_per_300m"] == pytest.approx(1 - 9 / 20)
     assert fixed["per_500m"] == pytest.approx(1 - (1 + 0 + 5 + 0) / 220)
     assert fixed["tx_late"] == 7 and fixed["bsm_per_within_max"] == 0.2
+    assert fixed["vehicle_tick_miss_ratio"] == pytest.approx(0.25)
+    assert fixed["tx_reached_shaper"] == pytest.approx(0.9) and fixed[
+        "rx_reached_devices"
+    ] == pytest.approx(0.5)
     assert (fixed["imminent_expected"], fixed["imminent_missed"]) == (1, 0)
-    assert (paper["imminent_expected"], paper["imminent_missed"], paper["imminent_missed_vehicle"]) == (1, 1, 1)
+    assert (
+        paper["imminent_expected"],
+        paper["imminent_missed"],
+        paper["imminent_missed_vehicle"],
+    ) == (1, 1, 1)
     table = ev.format_table(rows + [{"policy": "j2945", "error": "boom"}])
     lines = table.splitlines()
     assert len(lines) == 5 and lines[0].startswith("| policy | CBP mean %")
     assert lines[2].startswith("| fixed | 30.00 | 0.195 |")
     assert "| 300 |" in lines[2] and "| 1 (1/0) |" in lines[3]
     assert lines[4].startswith("| j2945 | failed |")
+    assert lines[2].endswith("| 1.0 (25.0) | 90.00 | 50.00 |")
     json.dumps(rows)  # plain values only
+    # a run whose shaper wrote nothing: device-side numbers stay, channel ones are blank
+    report, devices = synthetic_run(10, 0.1)
+    del report["channel"]
+    partial = ev.policy_row(
+        "etsi-dcc", report, devices, ev.empty_per_table(), ev.safety_outcome({}, [])
+    )
+    partial["error"] = "no channel metrics"
+    line = ev.format_table([partial]).splitlines()[2]
+    assert line.startswith("| etsi-dcc (incomplete) | - | - | - | - | - | 30 |")
 
 
 def test_csvs_and_plots_are_written(tmp_path: Path) -> None:
-    tabs = {"fixed": ev.per_table_from_rows(per_rows({"vehicle": VEH, "phone": PHO})),
-            "paper": ev.per_table_from_rows(per_rows({"phone": PHO[:6]}))}
-    series = {"fixed": (np.arange(5) * 0.1, np.full(5, 0.3)), "paper": (np.arange(3) * 0.1, np.array([0.1, 0.2, 0.1]))}
+    tabs = {
+        "fixed": ev.per_table_from_rows(per_rows({"vehicle": VEH, "phone": PHO})),
+        "paper": ev.per_table_from_rows(per_rows({"phone": PHO[:6]})),
+    }
+    series = {
+        "fixed": (np.arange(5) * 0.1, np.full(5, 0.3)),
+        "paper": (np.arange(3) * 0.1, np.array([0.1, 0.2, 0.1])),
+    }
     ev.write_per_csv(tmp_path / "per.csv", tabs)
     ev.write_cbp_csv(tmp_path / "cbp.csv", series)
     per_back = ev.read_csv_rows(tmp_path / "per.csv")
@@ -152,13 +276,19 @@ def test_csvs_and_plots_are_written(tmp_path: Path) -> None:
     assert {r["tx_kind"] for r in per_back if r["policy"] == "fixed"} == {"vehicle", "phone", "all"}
     assert len(per_back) == 12 * 3 + 6 * 2
     # the 'all' rows read back as one pooled kind give the same PER at distance
-    pooled = ev.per_table_from_rows([r for r in per_back if r["policy"] == "fixed" and r["tx_kind"] == "all"])
+    pooled = ev.per_table_from_rows(
+        [r for r in per_back if r["policy"] == "fixed" and r["tx_kind"] == "all"]
+    )
     assert pooled.per_at(300.0) == pytest.approx(tabs["fixed"].per_at(300.0))
     cbp_back = ev.read_csv_rows(tmp_path / "cbp.csv")
     t, c = ev.cbp_series_from_rows([r for r in cbp_back if r["policy"] == "paper"])
-    assert t.tolist() == pytest.approx([0.0, 0.1, 0.2]) and c.tolist() == pytest.approx([0.1, 0.2, 0.1])
-    for path in (ev.plot_per_vs_distance(tmp_path / "per.png", tabs),
-                 ev.plot_cbp_vs_time(tmp_path / "cbp.png", series)):
+    assert t.tolist() == pytest.approx([0.0, 0.1, 0.2]) and c.tolist() == pytest.approx(
+        [0.1, 0.2, 0.1]
+    )
+    for path in (
+        ev.plot_per_vs_distance(tmp_path / "per.png", tabs),
+        ev.plot_cbp_vs_time(tmp_path / "cbp.png", series),
+    ):
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
 
 
@@ -221,9 +351,14 @@ def test_pruned_reference_keeps_the_crossers_and_matches_the_full_one() -> None:
     full, full_info = ev.reference_imminent(sc, prune=False)
     assert (info["vrus"], info["candidates"], full_info["candidates"]) == (8, 2, 8)
     key = [(e["side"], e["device"], e["target"], round(e["t_s"], 3), e["onset"]) for e in pruned]
-    assert key == [(e["side"], e["device"], e["target"], round(e["t_s"], 3), e["onset"]) for e in full]
+    assert key == [
+        (e["side"], e["device"], e["target"], round(e["t_s"], 3), e["onset"]) for e in full
+    ]
     exp = ev.expected_imminent(pruned)
-    assert {k for k in exp if k[0] == "vehicle"} == {("vehicle", "veh1", "cross1"), ("vehicle", "veh2", "cross2")}
+    assert {k for k in exp if k[0] == "vehicle"} == {
+        ("vehicle", "veh1", "cross1"),
+        ("vehicle", "veh2", "cross2"),
+    }
     assert ("phone", "cross1", "veh1") in exp and ("phone", "cross2", "veh2") in exp
     assert info["runtime_s"] < full_info["runtime_s"]
 
@@ -240,9 +375,27 @@ def test_tiny_study_end_to_end(tmp_path: Path, no_leaked_processes: None) -> Non
     # through the 'v2p' dispatcher in a child, as a user runs it (the spawner's forkserver
     # lives as long as the process that used it)
     out = tmp_path / "eval"
-    res = subprocess.run([sys.executable, "-m", "v2p_mesh.cli", "evaluate", "congestion", "--policies", "fixed,paper",
-                          "--set", "groups.0.count=10", "--duration", "10", "--out", str(out), "--quiet"],
-                         capture_output=True, text=True, timeout=280)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "v2p_mesh.cli",
+            "evaluate",
+            "congestion",
+            "--policies",
+            "fixed,paper",
+            "--set",
+            "groups.0.count=10",
+            "--duration",
+            "10",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=280,
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     assert "[2/2] policy paper: done" in res.stderr
     assert res.stdout.startswith("# Congestion study (10 VRUs + 4 vehicles, 10 s)")
@@ -263,6 +416,25 @@ def test_tiny_study_end_to_end(tmp_path: Path, no_leaked_processes: None) -> Non
     assert rows["paper"]["cbp_mean"] < rows["fixed"]["cbp_mean"]
     per_all = ev.read_csv_rows(out / "per_vs_distance_all.csv")
     assert {r["policy"] for r in per_all} == {"fixed", "paper"}
-    assert {r["policy"] for r in ev.read_csv_rows(out / "cbp_vs_time_all.csv")} == {"fixed", "paper"}
-    for name in ("per_vs_distance.png", "cbp_vs_time.png", "evaluation.md", "fixed/report.json", "paper/report.json"):
+    assert {r["policy"] for r in ev.read_csv_rows(out / "cbp_vs_time_all.csv")} == {
+        "fixed",
+        "paper",
+    }
+    for name in (
+        "per_vs_distance.png",
+        "cbp_vs_time.png",
+        "evaluation.md",
+        "fixed/report.json",
+        "paper/report.json",
+    ):
         assert (out / name).stat().st_size > 0
+
+
+@pytest.mark.parametrize("name", ["outdoor-curved", "crossing-left-turn", "walking-along"])
+def test_turning_and_road_edge_cases_are_kept_for_the_exact_reference(name: str) -> None:
+    sc = load_scenario(name)
+    vrus = {d.id for d in sc.devices if d.kind != "vehicle"}
+    assert ev.reference_candidates(sc) == vrus
+    pruned, _ = ev.reference_imminent(sc, prune=True)
+    full, _ = ev.reference_imminent(sc, prune=False)
+    assert pruned == full
