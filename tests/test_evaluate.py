@@ -301,7 +301,8 @@ def test_policies_and_their_overrides() -> None:
     assert ev.policy_overrides("paper") == ["congestion.phone_policy=paper", "power.enabled=true"]
     assert ev.policy_overrides("j2945") == ["congestion.phone_policy=j2945", "power.enabled=false"]
     sc = load_scenario("congestion-study", ev.policy_overrides("paper") + ["groups.0.count=3"])
-    assert sc.congestion.phone_policy == "paper" and sc.power.enabled and len(sc.devices) == 7
+    # 4 vehicles, the 3 crossing pedestrians and 3 walkers
+    assert sc.congestion.phone_policy == "paper" and sc.power.enabled and len(sc.devices) == 10
 
 
 # along-walkers on the sidewalks (never in a lane) plus two pedestrians crossing in front of
@@ -363,10 +364,14 @@ def test_pruned_reference_keeps_the_crossers_and_matches_the_full_one() -> None:
     assert info["runtime_s"] < full_info["runtime_s"]
 
 
-def test_the_congestion_study_never_puts_a_sidewalk_walker_in_a_lane() -> None:
+def test_the_congestion_study_puts_only_its_crossers_in_a_lane() -> None:
     sc = load_scenario("congestion-study")
     assert len(sc.devices) == 404
-    assert ev.reference_candidates(sc) == set()
+    # the 397 sidewalk walkers never come near a vehicle's path; the 3 crossers do, and each
+    # of them is expected to get imminent warnings in the ideal run
+    assert ev.reference_candidates(sc) == {"crs1", "crs2", "crs3"}
+    expected = ev.expected_imminent(ev.reference_imminent(sc)[0])
+    assert {t for (_side, dev, tgt) in expected for t in (dev, tgt) if t.startswith("crs")} == {"crs1", "crs2", "crs3"}
 
 
 @pytest.mark.slow
