@@ -83,7 +83,17 @@ def safety_section(scenario: Any, out: Path, devices: list[dict[str, Any]], warn
         section["warnings_by_kind"][k] = section["warnings_by_kind"].get(k, 0) + 1
     if len(scenario.devices) <= 50:
         expected = noiseless_warnings(scenario)
-        section["reference"] = compare(expected, warnings)
+    else:
+        # large scenarios: the ideal run of the VRUs that can come near a vehicle's path only
+        import msgspec
+
+        from v2p_mesh.evaluation import reference_candidates
+
+        keep = reference_candidates(scenario)
+        sub = msgspec.structs.replace(
+            scenario, devices=tuple(d for d in scenario.devices if d.kind == "vehicle" or d.id in keep))
+        expected = noiseless_warnings(sub, max_devices=len(sub.devices))
+    section["reference"] = compare(expected, warnings)
     if plots:
         section["plots"] = _plots(out, devices, warnings)
     return section

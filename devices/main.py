@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -84,8 +85,16 @@ def device_entry(args: DeviceArgs) -> None:
     os.dup2(fd, 1)
     os.dup2(fd, 2)
     os.close(fd)
+    profile_dir = os.environ.get("V2P_PROFILE_DIR")  # developers: cProfile every device into DIR
     try:
-        code = run_device(args)
+        if profile_dir:
+            import cProfile
+
+            prof = cProfile.Profile(time.thread_time)
+            code = prof.runcall(run_device, args)
+            prof.dump_stats(str(Path(profile_dir) / f"{args.device_id}.prof"))
+        else:
+            code = run_device(args)
     except V2PError as exc:
         print(f"device {args.device_id}: error: {exc}", file=sys.stderr, flush=True)
         code = 1

@@ -7,7 +7,20 @@ compiled J2735 codec costs its memory once (FACTS.md section 5).
 import numpy  # noqa: F401
 import zenoh  # noqa: F401
 
+import bridge.zenoh_transport  # noqa: F401
 import devices.logic  # noqa: F401
+import devices.main  # noqa: F401
+import devices.runtime  # noqa: F401
+import v2p_mesh.channel  # noqa: F401
+import v2p_mesh.congestion  # noqa: F401
+import v2p_mesh.context  # noqa: F401
+import v2p_mesh.phy  # noqa: F401
+import v2p_mesh.power  # noqa: F401
+import v2p_mesh.safety  # noqa: F401
+import v2p_mesh.scenario
 from v2p_mesh.j2735 import default_codec
 
 default_codec()
+# msgspec builds a type's converter on first use (forward references and all): do it once
+# here rather than in every device process
+v2p_mesh.scenario.warm_up()

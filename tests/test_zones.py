@@ -212,3 +212,14 @@ def test_classify_curved() -> None:
     # A sender radius overrides the yaw rate.
     c = classify(pt, pt, v, 0.0, 0.0, CFG, radius_m=r)
     assert c.path == "curved" and c.d_lat_m == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("v,a", [(19.44, 0.0), (10.0, -3.0), (0.0, 0.0), (5.0, -5.0), (3.0, 2.0), (30.0, -1.0)])
+def test_scalar_fast_path_equals_the_vectorised_formulas(v: float, a: float) -> None:
+    import msgspec
+
+    cfg = SafetyConfig()
+    scalar = msgspec.structs.asdict(zone_lengths(v, a, cfg))
+    vector = msgspec.structs.asdict(zone_lengths(np.array([v, 1.0]), np.array([a, 0.0]), cfg))
+    for name, value in scalar.items():
+        assert value == pytest.approx(float(vector[name][0]), abs=1e-9), name

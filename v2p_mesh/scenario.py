@@ -673,6 +673,12 @@ def write_resolved(scenario: Scenario, path: str | os.PathLike[str]) -> None:
     Path(path).write_bytes(data + b"\n")
 
 
+def warm_up() -> None:
+    """Build msgspec's converters for the scenario types now (a forkserver calls this once,
+    so the processes it forks do not each pay for it)."""
+    msgspec.convert({"name": "warm-up"}, Scenario, strict=True)
+
+
 def load_resolved(path: str | os.PathLike[str]) -> Scenario:
     """Read back what ``write_resolved`` wrote: no overrides, no group expansion again."""
     p = Path(path)

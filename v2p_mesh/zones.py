@@ -89,6 +89,8 @@ def zone_lengths(v_cur: ArrayLike, a_cur: ArrayLike, cfg: SafetyConfig) -> ZoneL
     speeds (reversing) are not modelled and are treated as 0. Scalars give floats; arrays give
     arrays of the broadcast shape.
     """
+    if isinstance(v_cur, (float, int)) and isinstance(a_cur, (float, int)):
+        return _zone_lengths_scalar(float(v_cur), float(a_cur), cfg)
     scalar = np.ndim(v_cur) == 0 and np.ndim(a_cur) == 0
     v = np.maximum(np.asarray(v_cur, dtype=float), 0.0)
     a = np.asarray(a_cur, dtype=float)
@@ -125,6 +127,36 @@ def zone_lengths(v_cur: ArrayLike, a_cur: ArrayLike, cfg: SafetyConfig) -> ZoneL
     if scalar:
         return ZoneLengths(*(float(x) for x in out))
     return ZoneLengths(*out)  # type: ignore[arg-type]
+
+
+def _zone_lengths_scalar(v: float, a: float, cfg: SafetyConfig) -> ZoneLengths:
+    """``zone_lengths`` for one vehicle, in plain floats (the same formulas, without numpy's
+    per-call cost: every device evaluates this for every target every 100 ms)."""
+    v = max(v, 0.0)
+    t = cfg.t_drd_s
+    v_brk_raw = a * t + v
+    stops = v_brk_raw <= 0.0
+    v_brk = 0.0 if stops else v_brk_raw
+    d_max = cfg.d_max_a + cfg.d_max_b * v_brk
+    if d_max >= 0.0:
+        raise ConfigError(
+            "safety d_max_a + d_max_b * v_brk must be negative (maximum braking deceleration)"
+        )
+    if cfg.d_mod_mps2 >= 0.0:
+        raise ConfigError("safety d_mod_mps2 must be negative (moderate braking deceleration)")
+    early = stops and a < 0.0
+    if stops:
+        d_drd = v * v / (-2.0 * a) if early else 0.0
+        tts_min = v / -a if early else 0.0
+    else:
+        d_drd = 0.5 * a * t * t + v * t
+        tts_min = -v_brk / d_max + t
+    dts_min = d_drd - v_brk * v_brk / (2.0 * d_max)
+    dts_guard = max(dts_min + v_brk * cfg.t_guard_s, dts_min)
+    dts_mod = d_drd + v_brk * (cfg.t_guard_s + cfg.t_mod_s) + v_brk * v_brk / (2.0 * abs(cfg.d_mod_mps2))
+    dts_mod = max(dts_mod, dts_guard)
+    t_iw = tts_min + cfg.t_guard_s
+    return ZoneLengths(v_brk, d_max, tts_min, dts_min, t_iw, dts_guard, t_iw + cfg.t_mod_s, dts_mod)
 
 
 def zone_codes(
