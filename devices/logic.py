@@ -181,6 +181,9 @@ class _DeviceLogic:
         self.reasons: dict[str, int] = {}
         self.neighbours: dict[str, Observation] = {}  # decoded in full, latest per sender
         self._last_reported: tuple[float, float] | None = None
+        self._cell_box: tuple[float, float, float, float] | None = None
+        self._cell_name = ""
+        self._airtimes: dict[int, float] = {}
 
     # -- own state -----------------------------------------------------------------------------
     def _sense(self, t_s: float) -> tuple[Kinematics, Any, float, float, bool]:
@@ -201,7 +204,22 @@ class _DeviceLogic:
         return (now_ns // 1_000_000 % 60_000) / 1000.0
 
     def _cell(self, lat: float, lon: float) -> str:
-        return geohash.encode(lat, lon, self.precision)
+        # a device stays in one cell for many ticks: re-encode only when it leaves the box
+        b = self._cell_box
+        if b is not None and b[0] <= lat < b[1] and b[2] <= lon < b[3]:
+            return self._cell_name
+        self._cell_name = geohash.encode(lat, lon, self.precision)
+        self._cell_box = geohash.bounds(self._cell_name)
+        return self._cell_name
+
+    def _airtime_s(self, frame_len: int) -> float:
+        got = self._airtimes.get(frame_len)
+        if got is None:
+            from v2p_mesh.phy import airtime_s, mpdu_bytes
+
+            cfg = self.scenario.channel
+            got = self._airtimes[frame_len] = float(airtime_s(mpdu_bytes(frame_len, cfg), cfg.mcs))
+        return got
 
     def _crumb(self, t_s: float, kin: Kinematics, lat: float, lon: float, heading: float | None) -> Breadcrumb:
         e, n, _u = self.frame.to_enu(lat, lon, 0.0)
@@ -481,7 +499,6 @@ class PhoneLogic(_DeviceLogic):
 
     def step(self, t_s: float, now_ns: int) -> StepResult:
         from v2p_mesh.congestion import PolicyInputs
-        from v2p_mesh.phy import airtime_s, mpdu_bytes
 
         kin, reading, lat, lon, fix = self._sense(t_s)
         heading = kin.heading_deg if (self.spec.heading_known and kin.speed_mps >= 0.5) else None
@@ -537,8 +554,7 @@ class PhoneLogic(_DeviceLogic):
             )
             frame = self.codec.encode_frame(psm)
             outgoing.append(Outgoing("psm", frame, decision.tx_dbm))
-            cfg = self.scenario.channel
-            airtime = float(airtime_s(mpdu_bytes(len(frame), cfg), cfg.mcs))
+            airtime = self._airtime_s(len(frame))
             self.last_tx_s = t_s
             self.psm_sent += 1
             self.tx_dbm_sum += decision.tx_dbm
