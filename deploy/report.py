@@ -121,3 +121,7 @@ def print_summary(report: dict[str, Any]) -> None:
                   f"  DTS min/guard/mod {w.get('dts_min_m', 0):.0f}/{w.get('dts_guard_m', 0):.0f}/{w.get('dts_mod_m', 0):.0f} m{alerted}")
     else:
         print("  no warnings")
+    out = report.get("out")
+    if out:
+        plots = (report.get("safety") or {}).get("plots") or []
+        print(f"  report: {out}/report.json" + (f", plots: {out}/plots/ ({len(plots)} figures) and {out}/*.png" if plots else ""))

@@ -273,6 +273,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
     report = build_report(scenario, out, events, pss_samples, up_s=up_s, wall_s=time.time() - t_wall0,
                           interrupted=interrupted, plots=not args.no_plots, exit_codes=exit_codes)
     report["services_cpu_s"] = services_cpu
+    report["out"] = str(out)
     run_s = scenario.duration_s if not interrupted else None
     if run_s:
         report["services_cpu_share"] = {k: (round(v / run_s, 3) if v is not None else None)
