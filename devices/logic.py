@@ -49,7 +49,7 @@ from v2p_mesh.mobility import (
     sensor_reading,
     state_at,
 )
-from v2p_mesh.observation import Observation
+from v2p_mesh.observation import KIND_TO_VRU, Observation
 from v2p_mesh.path_history import Breadcrumb, PathHistoryBuilder
 
 BSM_ID, PSM_ID = 20, 32
@@ -64,8 +64,6 @@ J2735_TYPE = {
 }
 VRU_TYPE = {"aPEDESTRIAN": "pedestrian", "aPEDALCYCLIST": "pedal-cyclist",
             "aPUBLICSAFETYWORKER": "public-safety-worker", "anANIMAL": "animal"}
-KIND_TO_VRU = {"pedestrian": "pedestrian", "cyclist": "pedal-cyclist", "road-worker": "public-safety-worker",
-               "passenger": "vehicle-passenger"}
 ALL_WHEELS = ("leftFront", "leftRear", "rightFront", "rightRear")
 M_PER_DEG_LAT = 111_320.0
 TRACE_LIMIT = 5000

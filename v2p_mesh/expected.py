@@ -13,10 +13,7 @@ from typing import Any
 import msgspec
 
 from v2p_mesh.mobility import state_at
-from v2p_mesh.observation import Observation
-
-KIND_TO_VRU = {"pedestrian": "pedestrian", "cyclist": "pedal-cyclist", "road-worker": "public-safety-worker",
-               "passenger": "vehicle-passenger"}
+from v2p_mesh.observation import KIND_TO_VRU, Observation
 
 
 def true_observation(scenario: Any, spec: Any, t_s: float) -> Observation:

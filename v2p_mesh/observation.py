@@ -8,6 +8,10 @@ from __future__ import annotations
 
 import msgspec
 
+# a scenario device kind -> the VRU type the safety modules use (vehicles have none)
+KIND_TO_VRU = {"pedestrian": "pedestrian", "cyclist": "pedal-cyclist", "road-worker": "public-safety-worker",
+               "passenger": "vehicle-passenger"}
+
 
 class Observation(msgspec.Struct, frozen=True, kw_only=True):
     """One device's state at one time.
