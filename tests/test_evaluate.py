@@ -403,9 +403,9 @@ def test_tiny_study_end_to_end(tmp_path: Path, no_leaked_processes: None) -> Non
     )
     assert res.returncode == 0, res.stderr[-2000:]
     assert "[2/2] policy paper: done" in res.stderr
-    assert res.stdout.startswith("# Congestion study (10 VRUs + 4 vehicles, 10 s)")
+    assert res.stdout.startswith("# Congestion study (13 VRUs + 4 vehicles, 10 s)")  # 10 walkers + 3 crossers
     doc = json.loads((out / "evaluation.json").read_text())
-    assert (doc["vrus"], doc["vehicles"], doc["duration_s"]) == (10, 4, 10.0)
+    assert (doc["vrus"], doc["vehicles"], doc["duration_s"]) == (13, 4, 10.0)
     rows = {r["policy"]: r for r in doc["policies"]}
     assert list(rows) == ["fixed", "paper"]
     for r in rows.values():
@@ -414,9 +414,9 @@ def test_tiny_study_end_to_end(tmp_path: Path, no_leaked_processes: None) -> Non
         assert 0.0 <= r["cbp_mean"] <= 1.0 and 0.0 <= r["per_300m"] <= r["per_500m"] <= 1.0
         assert r["imminent_expected"] == doc["reference"]["imminent_expected"]
         assert 0 <= r["imminent_missed"] <= r["imminent_expected"]
-        assert r["phones"] == 10 and r["vehicles"] == 4
+        assert r["phones"] == 13 and r["vehicles"] == 4
     # fixed: every phone every 100 ms; the paper's policy listens until a vehicle approaches
-    assert rows["fixed"]["psm_sent"] >= 0.9 * 10 * 100
+    assert rows["fixed"]["psm_sent"] >= 0.9 * 13 * 100
     assert rows["paper"]["psm_sent"] < rows["fixed"]["psm_sent"]
     assert rows["paper"]["cbp_mean"] < rows["fixed"]["cbp_mean"]
     per_all = ev.read_csv_rows(out / "per_vs_distance_all.csv")

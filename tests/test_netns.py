@@ -70,7 +70,8 @@ def test_vehicle_in_one_namespace_warns_about_phone_in_another(lab: NetnsLab, tm
     # the vehicle (namespace a) heard the phone (namespace c) through the router chain a-b-c
     veh = (tmp_path / "run" / "devices" / "veh1.json").read_text()
     assert '"psm_received": 0' not in veh
-    assert sum(s["frames_delivered"] for s in report["shapers"]) > 50
+    # the phone's PSMs reach the vehicle only in the last ~220 m: tens of frames, not hundreds
+    assert sum(s["frames_delivered"] for s in report["shapers"]) > 20
     assert all(not compose.is_ours(s) for s in compose.read_state(state_path)["services"])
 
 
@@ -84,7 +85,7 @@ def test_degraded_link_degrades_and_recovers(lab: NetnsLab, tmp_path: Path) -> N
     from bridge.zenoh_transport import ZenohTransport
     from v2p_mesh.delivery import decode_delivery, for_receiver
 
-    duration = 24.0
+    duration = 28.0
     state_path, state = _up(lab, tmp_path, duration)
     samples: list[tuple[float, float]] = []
     phases = {}
@@ -114,7 +115,8 @@ def test_degraded_link_degrades_and_recovers(lab: NetnsLab, tmp_path: Path) -> N
         compose.down(state_path, report=False)
     base = _window(samples, 1.0, 7.0)
     bad = _window(samples, 8.0, 15.0)
-    good = _window(samples, 17.0, 23.0)
+    # the rate-limited link drains its backlog first: judge recovery from 4 s after the fix
+    good = _window(samples, 19.0, 27.0)
     print(f"qdisc {phases.get('shape')}: baseline {base}, degraded {bad}, recovered {good}")
     assert base[0] > 2 and base[1] < 100  # 10 Hz BSMs in range, a few ms each
     assert bad[1] > base[1] + 50 or bad[0] < 0.7 * base[0], (base, bad)

@@ -95,10 +95,15 @@ def test_bundled_scenario_shapes() -> None:
 
 def test_congestion_study_groups() -> None:
     s = sc.load_scenario("congestion-study")
-    peds = [d for d in s.devices if d.kind == "pedestrian"]
+    every = [d for d in s.devices if d.kind == "pedestrian"]
     cars = [d for d in s.devices if d.kind == "vehicle"]
-    assert len(peds) == 400 and len(cars) == 4
-    assert [d.id for d in peds] == [f"ped{k}" for k in range(1, 401)]
+    assert len(every) == 400 and len(cars) == 4
+    # 3 of the 400 cross the road in front of the vehicles; the other 397 walk the sidewalks
+    crossers = [d for d in every if d.id.startswith("crs")]
+    assert [d.id for d in crossers] == ["crs1", "crs2", "crs3"]
+    assert all(isinstance(d.motion, sc.Crossing) for d in crossers)
+    peds = [d for d in every if not d.id.startswith("crs")]
+    assert [d.id for d in peds] == [f"ped{k}" for k in range(1, 398)]
     assert (
         s.duration_s == 50.0 and s.channel.range_m == 500.0 and s.congestion.fixed_interval_s == 0.1
     )

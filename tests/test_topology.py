@@ -71,7 +71,7 @@ def test_local_auto_port_and_settings_devices() -> None:
     (ep,) = plan.routers[0].listen
     assert ep.startswith("tcp/127.0.0.1:") and not ep.endswith(":auto")
     assert plan.shapers[0].cells is None
-    assert plan.device_ids == ["veh1", "veh2", "veh3", "veh4", "ped1", "ped2", "ped3"]
+    assert plan.device_ids == ["veh1", "veh2", "veh3", "veh4", "crs1", "crs2", "crs3"]
     assert plan.routers[0].control == ep  # no control dir: the orchestrator uses the listen endpoint
 
 
@@ -100,9 +100,10 @@ rest = true
 """
     plan = resolve(parse_topology(text, "t.toml", ['settings.scenario="congestion-study"', "settings.devices=14"]))
     g1, g2, g3 = (g.device_ids for g in plan.groups)
-    assert g1 == [f"ped{i}" for i in range(6, 11)]
+    # the first 14 devices: 4 vehicles, the 3 crossing pedestrians, ped1..ped7
+    assert g1 == [f"ped{i}" for i in range(3, 8)]
     assert g2 == ["veh1", "veh2", "veh3", "veh4"]
-    assert g3 == [f"ped{i}" for i in range(1, 6)]
+    assert g3 == ["crs1", "crs2", "crs3", "ped1", "ped2"]
 
 
 @pytest.mark.parametrize(
