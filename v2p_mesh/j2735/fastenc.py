@@ -254,12 +254,12 @@ def _history(h: PathHistory) -> tuple[int, int]:
             try:
                 # What the devices send; offset-encoded on the spot (sentinel -> 0). A None
                 # (a sentinel or an absent field) or an odd type is a TypeError here.
-                lar = fr(p.lat_offset_deg * 1e7) + 131072
-                lor = fr(p.lon_offset_deg * 1e7) + 131072
-                er = fr(p.elevation_offset_m * 10) + 2048
-                tr = fr(p.time_offset_s * 100) - 1
-                sr = fr(p.speed_mps * 50)
-                hr = fr(p.heading_deg / 1.5) % 240
+                lar = fr(p.lat_offset_deg * 1e7) + 131072  # type: ignore[operator]
+                lor = fr(p.lon_offset_deg * 1e7) + 131072  # type: ignore[operator]
+                er = fr(p.elevation_offset_m * 10) + 2048  # type: ignore[operator]
+                tr = fr(p.time_offset_s * 100) - 1  # type: ignore[operator]
+                sr = fr(p.speed_mps * 50)  # type: ignore[operator]
+                hr = fr(p.heading_deg / 1.5) % 240  # type: ignore[operator]
             except TypeError:
                 x, w = _point(p)
             else:
