@@ -19,7 +19,7 @@ import threading
 import time
 from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -62,7 +62,6 @@ class ShaperStats:
     loop_overruns: int = 0
     busy_s: float = 0.0
     loops: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def max_range_m(cfg: Any) -> float:

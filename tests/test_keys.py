@@ -12,7 +12,7 @@ def test_builders() -> None:
     assert keys.tx_key("dpp1s3", "psm", "ped1") == "v2p/tx/dpp1s3/psm/ped1"
     assert keys.tx_key("dpp1s3", "bsm", "veh_1-a") == "v2p/tx/dpp1s3/bsm/veh_1-a"
     assert keys.tx_cell_selector("dpp1s3") == "v2p/tx/dpp1s3/**"
-    assert keys.rx_key("ped1") == "v2p/rx/ped1"
+    assert keys.rx_key("dr5ru7", "ped1") == "v2p/rx/dr5ru7/ped1"
     assert keys.presence_key("dpp1s3", "ped1") == "v2p/presence/dpp1s3/ped1"
     assert keys.presence_selector("dpp1s3") == "v2p/presence/dpp1s3/**"
     assert keys.alive_key("device", "ped1") == "v2p/alive/device/ped1"
@@ -53,7 +53,7 @@ def test_invalid_device_ids(bad: object) -> None:
     with pytest.raises(ConfigError, match="device id"):
         keys.validate_device_id(bad)
     with pytest.raises(ConfigError):
-        keys.rx_key(bad)  # type: ignore[arg-type]
+        keys.rx_key("dr5ru7", bad)  # type: ignore[arg-type]
     with pytest.raises(ConfigError):
         keys.tx_key("dpp1s3", "psm", bad)  # type: ignore[arg-type]
 
@@ -75,7 +75,7 @@ def test_docstring_documents_every_key() -> None:
     for fragment in [
         "v2p/tx/<cell>/<msg>/<device_id>",
         "v2p/tx/<cell>/**",
-        "v2p/rx/<device_id>",
+        "v2p/rx/<cell>/<device_id>",
         "v2p/presence/<cell>/<device_id>",
         "v2p/alive/<kind>/<device_id>",
         "v2p/alive/**",
@@ -89,7 +89,7 @@ def test_cell_routed_delivery_and_events() -> None:
     assert keys.rx_key("dpp1s3", "ped1") == "v2p/rx/dpp1s3/ped1"
     assert keys.rx_cell_key("dpp1s3") == "v2p/rxcell/dpp1s3"
     # "veh1" is a valid geohash as well as a device id: cell batches must not share its key
-    assert keys.rx_cell_key("veh1") != keys.rx_key("veh1")
+    assert keys.rx_cell_key("veh1").split("/")[1] != keys.rx_key("veh1", "veh1").split("/")[1]
     assert keys.events_key("r1", "veh1") == "v2p/events/r1/veh1"
     assert keys.events_selector("r1") == "v2p/events/r1/**"
     with pytest.raises(ConfigError):

@@ -1,15 +1,14 @@
 """The Zenoh key-expression schema of v2p-mesh, as functions (no zenoh import).
 
 Devices never talk to each other directly: they publish what they transmit under
-``v2p/tx/...`` and the shaper (the radio channel) delivers what each receiver hears to
-``v2p/rx/<device_id>``. Cells are geohashes (``CELL_PRECISION`` characters, about
-1.2 km x 0.6 km) so the shaper can listen to a region.
+``v2p/tx/...`` and the shaper (the radio channel) delivers what each receiver hears on
+``v2p/rxcell/<cell>`` (or ``v2p/rx/<cell>/<device_id>``). Cells are geohashes
+(``CELL_PRECISION`` characters, about 1.2 km x 0.6 km) so the shaper can listen to a region.
 
 | key expression                          | publisher        | subscriber          | payload                                  |
 |-----------------------------------------|------------------|---------------------|------------------------------------------|
 | ``v2p/tx/<cell>/<msg>/<device_id>``     | device           | shaper              | one J2735 UPER MessageFrame; msg = bsm/psm |
 | ``v2p/tx/<cell>/**``                    |                  | shaper (per cell)   | selector of the above                    |
-| ``v2p/rx/<device_id>``                  | shaper           | that device         | a frame as the receiver heard it         |
 | ``v2p/rx/<cell>/<device_id>``           | shaper           | that device         | the same, routed by the receiver's cell  |
 | ``v2p/rxcell/<cell>``                   | shaper           | devices in the cell | one delivery batch for a whole cell      |
 | ``v2p/presence/<cell>/<device_id>``     | device           | shaper              | a receiver that exists but may be silent |
@@ -112,15 +111,10 @@ def parse_tx_key(key: str) -> tuple[str, str, str]:
     return validate_cell(cell), _validate_msg(msg), validate_device_id(device_id)
 
 
-def rx_key(cell_or_device_id: str, device_id: str | None = None) -> str:
-    """Where the shaper delivers what one receiver hears.
-
-    ``rx_key(device_id)`` -> ``v2p/rx/<device_id>``; ``rx_key(cell, device_id)`` ->
-    ``v2p/rx/<cell>/<device_id>`` (the shaper of that cell publishes it).
-    """
-    if device_id is None:
-        return f"{PREFIX}/rx/{validate_device_id(cell_or_device_id)}"
-    return f"{PREFIX}/rx/{validate_cell(cell_or_device_id)}/{validate_device_id(device_id)}"
+def rx_key(cell: str, device_id: str) -> str:
+    """Where the shaper of ``cell`` delivers what one receiver hears (``channel.delivery =
+    "receiver"``): ``v2p/rx/<cell>/<device_id>``."""
+    return f"{PREFIX}/rx/{validate_cell(cell)}/{validate_device_id(device_id)}"
 
 
 def rx_cell_key(cell: str) -> str:
