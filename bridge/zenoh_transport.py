@@ -93,6 +93,7 @@ def open_session(conf: Any, what: str) -> Any:
         return zenoh.open(conf)
     except Exception as exc:
         text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        text = text.split(" at /")[0].rstrip()  # drop zenoh's Rust source location
         raise TransportError(f"{what}: {text}") from exc
 
 

@@ -163,7 +163,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
             router_eps = [ep]
         progress.line(f"v2p run {scenario.name}: {len(devices)} devices, {scenario.duration_s:g} s, "
                       f"channel {scenario.channel.model}/{scenario.channel.fading}, router {', '.join(router_eps)}, out {out}")
-        transport = ZenohTransport(router_eps, what="v2p run")
+        transport = ZenohTransport(router_eps, what="spawner")
         events_sub = transport.subscribe(keys.events_selector(run_id), capacity=100_000)
         from deploy.sharding import split_cells
 
