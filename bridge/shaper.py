@@ -322,7 +322,7 @@ class Shaper:
             self._cbp_pending.append((float(t_s), np.asarray(res.cbp[k], dtype=np.float32)))
 
     def _flush(self, now_ns: int) -> None:
-        horizon = now_ns + self.quantum_ns // 2
+        horizon = now_ns  # never before its modelled time: late by up to one quantum instead
         sel = self._p_due <= horizon
         cbp = self._cbp_pending
         if not sel.any() and not cbp:

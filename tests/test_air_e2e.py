@@ -70,7 +70,8 @@ def test_frames_arrive_with_the_modelled_latency(tmp_path: Path) -> None:
     model = report["channel"]["latency_ms"]
     # the model: 40 ms base + MAC access + airtime (~0.1-0.4 ms)
     assert 40.0 <= model["p50"] <= 41.0
-    # measured at the receivers: never earlier than the model, and within the emulation's
-    # overhead (hold window + quantum + transport) after it
-    assert model["p50"] - 1.0 <= lat["p50"] <= model["p50"] + 15.0
+    # measured at the receivers: never earlier than the model (the latency histogram's bins
+    # are ~5 % wide), and within the emulation's overhead (hold window + quantum +
+    # transport) after it
+    assert model["p50"] * 0.95 <= lat["p50"] <= model["p50"] + 15.0
     assert lat["p99"] <= model["p99"] + 25.0
