@@ -107,6 +107,12 @@ def observation_from_core(core: BsmCore, sender: str, t_s: float) -> Observation
         path_radius_m=radius_of(core.speed_mps or 0.0, core.yaw_rate_dps))
 
 
+def _absolute_history(lat: float, lon: float, ph: PathHistory) -> tuple[tuple[float, float, float], ...]:
+    """A message's path history points as (lat, lon, age) from their offsets."""
+    return tuple((lat + (p.lat_offset_deg or 0.0), lon + (p.lon_offset_deg or 0.0), p.time_offset_s or 0.0)
+                 for p in ph.points)
+
+
 def observation_from(msg: BasicSafetyMessage | PersonalSafetyMessage, sender: str, t_s: float) -> Observation | None:
     """A neighbour's state from its decoded message (None without a position)."""
     if msg.lat_deg is None or msg.lon_deg is None:
@@ -119,8 +125,7 @@ def observation_from(msg: BasicSafetyMessage | PersonalSafetyMessage, sender: st
         pp = vs.path_prediction if vs else None
         accel = msg.accel
         if ph is not None:
-            hist = tuple((msg.lat_deg + (p.lat_offset_deg or 0.0), msg.lon_deg + (p.lon_offset_deg or 0.0),
-                          p.time_offset_s or 0.0) for p in ph.points)
+            hist = _absolute_history(msg.lat_deg, msg.lon_deg, ph)
         radius = pp.radius_m if pp else None
         return Observation(
             device_id=sender, kind="vehicle", t_s=t_s, lat_deg=msg.lat_deg, lon_deg=msg.lon_deg,
@@ -131,8 +136,7 @@ def observation_from(msg: BasicSafetyMessage | PersonalSafetyMessage, sender: st
             brake_applied=bool(msg.brakes.wheel_brakes), path_history=hist, path_radius_m=radius)
     ph = msg.path_history
     if ph is not None:
-        hist = tuple((msg.lat_deg + (p.lat_offset_deg or 0.0), msg.lon_deg + (p.lon_offset_deg or 0.0),
-                      p.time_offset_s or 0.0) for p in ph.points)
+        hist = _absolute_history(msg.lat_deg, msg.lon_deg, ph)
     if msg.path_prediction is not None:
         radius = msg.path_prediction.radius_m
     accel4 = msg.accel or AccelerationSet4Way()
@@ -430,7 +434,7 @@ class PhoneLogic(_DeviceLogic):
     def __init__(self, scenario: Any, spec: Any, index: int) -> None:
         from v2p_mesh.congestion import EXEMPT_KINDS, PolicyParams, canonical_kind, make_policy
         from v2p_mesh.context import ContextMonitor, ContextParams
-        from v2p_mesh.power import EnergyAccount, PowerController, PowerParams
+        from v2p_mesh.power import EnergyAccount, PowerController, PowerParams, PowerState
         from v2p_mesh.safety import PhoneSafety
 
         super().__init__(scenario, spec, index)
@@ -443,6 +447,9 @@ class PhoneLogic(_DeviceLogic):
         self.context = ContextMonitor(ContextParams.from_config(scenario.power))
         self.power = PowerController(PowerParams.from_config(scenario.power), exempt=self.own_kind in EXEMPT_KINDS)
         self.energy = EnergyAccount()
+        # without power control the GPS and the radio are simply always on
+        self._always_on = PowerState(gps_on=True, gps_duty=1.0, gps_ready=True, radio_tx_enabled=True,
+                                     radio_rx_on=True)
         self.power_enabled = scenario.power.enabled
         self._gps_ready = True
         self._vru_rows: dict[str, tuple[float, float, float, float, float]] = {}  # sender -> lat, lon, speed, heading, t
@@ -562,10 +569,7 @@ class PhoneLogic(_DeviceLogic):
         if state is not None:
             self.energy.add(0.1, state, len(outgoing), airtime, decision.tx_dbm)
         else:
-            from v2p_mesh.power import PowerState
-
-            self.energy.add(0.1, PowerState(gps_on=True, gps_duty=1.0, gps_ready=True, radio_tx_enabled=True,
-                                            radio_rx_on=True), len(outgoing), airtime, decision.tx_dbm)
+            self.energy.add(0.1, self._always_on, len(outgoing), airtime, decision.tx_dbm)
         return StepResult(outgoing, kin.e_m, kin.n_m, self._cell(lat, lon), self._events(warnings))
 
     def stats(self) -> dict[str, Any]:
