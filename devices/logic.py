@@ -186,6 +186,8 @@ class _DeviceLogic:
         self._cell_box: tuple[float, float, float, float] | None = None
         self._cell_name = ""
         self._airtimes: dict[int, float] = {}
+        self._lat_pending: list[np.ndarray] = []  # latencies not yet in the histograms
+        self._mlat_pending: list[np.ndarray] = []
 
     # -- own state -----------------------------------------------------------------------------
     def _sense(self, t_s: float) -> tuple[Kinematics, Any, float, float, bool]:
@@ -229,37 +231,42 @@ class _DeviceLogic:
 
     # -- receive ---------------------------------------------------------------------------------
     def on_deliveries(self, batch: list[tuple[Received, int]]) -> None:
-        """What arrived since the last tick; ``recv_ns`` is each delivery's arrival time."""
-        metas = []
-        recv = []
+        """What arrived since the last tick; ``recv_ns`` is each delivery's arrival time.
+        Per delivery a few numpy calls on its rows (no concatenation of structured rows:
+        numpy's dtype promotion costs more than the work), per frame only the decodes the
+        modules need."""
         for got, recv_ns in batch:
             for t, frac in got.cbp:
                 if frac == frac:  # not nan
                     self.cbp_latest = frac
                     self.cbp_series.append((t, frac))
-            if len(got.meta):
-                metas.append(got.meta)
-                recv.append(np.full(len(got.meta), recv_ns, dtype=np.int64))
-        if not metas:
-            return
-        meta = np.concatenate(metas) if len(metas) > 1 else metas[0]
-        recv_ns = np.concatenate(recv) if len(recv) > 1 else recv[0]
-        self.latency.add((recv_ns - meta["t_tx_ns"]) / 1e9)
-        self.model_latency.add(meta["model_latency_us"] / 1e6)
-        n_bsm = int(np.count_nonzero(meta["msg_id"] == BSM_ID))
-        self.frames_received[BSM_ID] += n_bsm
-        self.frames_received[PSM_ID] += len(meta) - n_bsm
-        self._heard(meta, batch, int(recv_ns[-1]))
-        for got, _recv_ns in batch:
-            if len(got.meta):
-                for i in np.flatnonzero(self._wanted(got.meta)).tolist():
-                    self._decode(got, i)
+            meta = got.meta
+            n = len(meta)
+            if not n:
+                continue
+            self._lat_pending.append(recv_ns - meta["t_tx_ns"])
+            self._mlat_pending.append(meta["model_latency_us"])
+            is_bsm = meta["msg_id"] == BSM_ID
+            n_bsm = int(np.count_nonzero(is_bsm))
+            self.frames_received[BSM_ID] += n_bsm
+            self.frames_received[PSM_ID] += n - n_bsm
+            self._heard(got, recv_ns)
+            for i in np.flatnonzero(self._wanted(meta, is_bsm)).tolist():
+                self._decode(got, i)
+        if len(self._lat_pending) >= 64:
+            self._flush_latency()
 
-    def _heard(self, meta: np.ndarray, batch: list[tuple[Received, int]], now_ns: int) -> None:
+    def _flush_latency(self) -> None:
+        if self._lat_pending:
+            self.latency.add(np.concatenate(self._lat_pending) / 1e9)
+            self.model_latency.add(np.concatenate(self._mlat_pending) / 1e6)
+            self._lat_pending, self._mlat_pending = [], []
+
+    def _heard(self, got: Received, recv_ns: int) -> None:
         """Bookkeeping on every heard frame (numpy rows; nothing decoded)."""
 
-    def _wanted(self, meta: np.ndarray) -> np.ndarray:
-        return meta["msg_id"] == BSM_ID
+    def _wanted(self, meta: np.ndarray, is_bsm: np.ndarray) -> np.ndarray:
+        return is_bsm
 
     def _decode(self, got: Received, i: int) -> None:
         """A BSM: its core data, read at fixed offsets (no module here needs another
@@ -306,6 +313,7 @@ class _DeviceLogic:
         self.reasons[reason] = self.reasons.get(reason, 0) + 1
 
     def stats(self) -> dict[str, Any]:
+        self._flush_latency()
         return {
             "frames_received": self.frames_received[BSM_ID] + self.frames_received[PSM_ID],
             "bsm_received": self.frames_received[BSM_ID],
@@ -343,10 +351,9 @@ class VehicleLogic(_DeviceLogic):
         self._full: dict[str, Observation] = {}
         self._own_pos = (scenario.origin.lat_deg, scenario.origin.lon_deg)
 
-    def _wanted(self, meta: np.ndarray) -> np.ndarray:
+    def _wanted(self, meta: np.ndarray, is_bsm: np.ndarray) -> np.ndarray:
         # every BSM; PSMs of VRUs close enough for the zones to reach (by the position in the frame)
-        near = self._near(meta, self._own_pos[0], self._own_pos[1], self.relevance_m)
-        return (meta["msg_id"] == BSM_ID) | near
+        return is_bsm | self._near(meta, self._own_pos[0], self._own_pos[1], self.relevance_m)
 
     def _observe(self, obs: Observation, t_s: float) -> None:
         if obs.kind == "vru":
@@ -467,22 +474,24 @@ class PhoneLogic(_DeviceLogic):
         loss = float(np.asarray(path_loss_db(np.array([max(range_m, 1.0)]), cfg))[0])
         return min(cfg.tx_power_phone_dbm, cfg.sensitivity_dbm + loss + 3.0)
 
-    def _heard(self, meta: np.ndarray, batch: list[tuple[Received, int]], now_ns: int) -> None:
+    def _heard(self, got: Received, recv_ns: int) -> None:
         if self.policy_name not in ("paper", "j2945"):
             return
-        t = (now_ns - self.start_ns) / 1e9
+        t = (recv_ns - self.start_ns) / 1e9
         here = self._last_reported
-        for got, _recv in batch:
-            m = got.meta
-            if not len(m):
-                continue
-            wanted = m["msg_id"] == PSM_ID
-            if here is not None:  # the policies look at VRUs within 100 m: filter in numpy first
-                wanted &= self._near(m, here[0], here[1], 110.0)
-            for i in np.flatnonzero(wanted).tolist():
-                row = m[i]
-                self._vru_rows[got.sender(i)] = (float(row["lat_deg"]), float(row["lon_deg"]),
-                                                 float(row["speed_mps"]), float(row["heading_deg"]), t)
+        m = got.meta
+        wanted = m["msg_id"] == PSM_ID
+        if here is not None:  # the policies look at VRUs within 100 m: filter in numpy first
+            wanted &= self._near(m, here[0], here[1], 110.0)
+        idx = np.flatnonzero(wanted)
+        if not len(idx):
+            return
+        rows = m[idx]
+        senders = got.senders
+        for s_i, lat, lon, speed, heading in zip(rows["sender"].tolist(), rows["lat_deg"].tolist(),
+                                                 rows["lon_deg"].tolist(), rows["speed_mps"].tolist(),
+                                                 rows["heading_deg"].tolist(), strict=True):
+            self._vru_rows[senders[s_i]] = (lat, lon, speed, heading, t)
 
     def _observe(self, obs: Observation, t_s: float) -> None:
         if obs.kind == "vehicle":

@@ -106,6 +106,8 @@ class DeviceRuntime:
         self._rx_cell: str | None = None
         self._row_hint = -1
         self._last_presence_t = -1e9
+        self._seq = 0
+        self._tx_keys: dict[tuple[str, str], str] = {}
         self._ctl = transport.subscribe(keys.control_key(run_id), capacity=64)
 
     # -- control -------------------------------------------------------------------------
@@ -169,32 +171,40 @@ class DeviceRuntime:
     def run(self, start_ns: int) -> None:
         self.clock = clock = TickClock(self.period_s, start_ns, self.phase_s)
         self.logic.start_ns = start_ns
-        me = self.logic.device_id
-        kind = self.logic.kind
-        seq = 0
         while not self.stop_event.is_set():
             _k, t_s = clock.wait()
             if t_s > self.duration_s:
                 break
             self._poll_control()
-            self._drain()
-            now_ns = time.time_ns()
-            res = self.logic.step(t_s, now_ns)
-            self._follow_cell(res.cell)
-            for out in res.outgoing:
-                seq += 1
-                header = encode_tx_header(TxHeader(time.time_ns(), res.e_m, res.n_m, out.tx_dbm, kind, seq))
-                self.transport.publish(keys.tx_key(res.cell, out.msg, me), out.frame, header)
-                self.sent += 1
-            if not res.outgoing and t_s - self._last_presence_t >= self.presence_every_s:
-                self._last_presence_t = t_s
-                p = Presence(time.time_ns(), res.e_m, res.n_m, kind, False)
-                self.transport.publish(keys.presence_key(res.cell, me), encode_presence(p))
-            elif res.outgoing:
-                self._last_presence_t = t_s
-            for ev in res.events:
-                self.transport.publish(keys.events_key(self.run_id, me), json.dumps(ev).encode())
+            self.tick(t_s)
         self._drain()
+
+    def tick(self, t_s: float, now_ns: int | None = None) -> None:
+        """One 100 ms step: what arrived, the logic, what it transmits. ``now_ns`` is the
+        wall clock (a benchmark drives a simulated one)."""
+        self._drain()
+        res = self.logic.step(t_s, time.time_ns() if now_ns is None else now_ns)
+        self._follow_cell(res.cell)
+        me = self.logic.device_id
+        kind = self.logic.kind
+        if now_ns is None:
+            now_ns = time.time_ns()  # handed to the radio after the step, not before
+        for out in res.outgoing:
+            self._seq += 1
+            header = encode_tx_header(TxHeader(now_ns, res.e_m, res.n_m, out.tx_dbm, kind, self._seq))
+            key = self._tx_keys.get((res.cell, out.msg))
+            if key is None:
+                key = self._tx_keys[(res.cell, out.msg)] = keys.tx_key(res.cell, out.msg, me)
+            self.transport.publish(key, out.frame, header)
+            self.sent += 1
+        if not res.outgoing and t_s - self._last_presence_t >= self.presence_every_s:
+            self._last_presence_t = t_s
+            p = Presence(now_ns, res.e_m, res.n_m, kind, False)
+            self.transport.publish(keys.presence_key(res.cell, me), encode_presence(p))
+        elif res.outgoing:
+            self._last_presence_t = t_s
+        for ev in res.events:
+            self.transport.publish(keys.events_key(self.run_id, me), json.dumps(ev).encode())
 
     def stats(self) -> dict[str, Any]:
         clock = self.clock

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 BENCHES = {
     "codec": "v2p_mesh.j2735.bench",
     "mesh": "deploy.bench_mesh",
+    "device": "deploy.bench_device",
 }
 
 

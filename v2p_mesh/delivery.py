@@ -18,8 +18,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import msgspec
 import numpy as np
 
@@ -63,15 +61,26 @@ class Presence(msgspec.Struct, array_like=True, frozen=True):
 
 
 class Delivery(msgspec.Struct, array_like=True):
+    """``receivers`` and ``senders`` are device ids joined as ``"\\nid1\\nid2\\n"``: a
+    receiver finds its row with one string search instead of decoding hundreds of ids."""
+
     shaper: str
     t_ns: int
-    receivers: list[str]
-    senders: list[str]
+    receivers: str
+    senders: str
     meta: bytes
     frames: bytes
     mask: bytes
     cbp_t_s: list[float] = []
     cbp: bytes = b""
+
+
+def join_ids(ids: list[str]) -> str:
+    return "\n" + "\n".join(ids) + "\n" if ids else "\n"
+
+
+def split_ids(joined: str) -> list[str]:
+    return joined[1:-1].split("\n") if len(joined) > 1 else []
 
 
 _tx_enc = msgspec.msgpack.Encoder()
@@ -121,8 +130,8 @@ def build_delivery(
     d = Delivery(
         shaper=shaper,
         t_ns=t_ns,
-        receivers=receivers,
-        senders=senders,
+        receivers=join_ids(receivers),
+        senders=join_ids(senders),
         meta=meta.astype(FRAME_DTYPE, copy=False).tobytes(),
         frames=frames,
         mask=packed.tobytes(),
@@ -132,15 +141,26 @@ def build_delivery(
     return _dl_enc.encode(d)
 
 
-@dataclass(frozen=True)
 class Received:
     """What one receiver got out of one delivery."""
 
-    t_ns: int
-    meta: np.ndarray  # FRAME_DTYPE rows of the frames this receiver received
-    senders: list[str]
-    frames: bytes
-    cbp: list[tuple[float, float]]  # (interval start s, busy fraction)
+    __slots__ = ("t_ns", "meta", "frames", "cbp", "_senders_joined", "_senders")
+
+    def __init__(self, t_ns: int, meta: np.ndarray, senders: str | list[str], frames: bytes,
+                 cbp: list[tuple[float, float]]) -> None:
+        self.t_ns = t_ns
+        self.meta = meta  # FRAME_DTYPE rows of the frames this receiver received
+        self.frames = frames
+        self.cbp = cbp  # (interval start s, busy fraction)
+        self._senders_joined = senders if isinstance(senders, str) else None
+        self._senders = None if isinstance(senders, str) else list(senders)
+
+    @property
+    def senders(self) -> list[str]:
+        """Sender ids, indexed by the ``sender`` column (split on first use only)."""
+        if self._senders is None:
+            self._senders = split_ids(self._senders_joined or "\n")
+        return self._senders
 
     def frame(self, i: int) -> bytes:
         row = self.meta[i]
@@ -158,31 +178,32 @@ def decode_delivery(data: bytes) -> Delivery:
         raise CodecError(f"delivery: {exc}") from exc
 
 
+def receiver_row(d: Delivery, device_id: str) -> int:
+    """The receiver's row in ``d`` (-1 when it is not in it)."""
+    pos = d.receivers.find("\n" + device_id + "\n")
+    return -1 if pos < 0 else d.receivers.count("\n", 0, pos)
+
+
 def for_receiver(d: Delivery, device_id: str, row_hint: int = -1) -> tuple[Received | None, int]:
     """Extract one receiver's frames; returns (None, -1) when the receiver is not in it.
-
-    ``row_hint`` is the row this receiver had last time (the shaper keeps rows stable),
-    so the common case is O(1) instead of a search through every receiver id.
-    """
-    rows = d.receivers
-    if 0 <= row_hint < len(rows) and rows[row_hint] == device_id:
-        row = row_hint
-    else:
-        try:
-            row = rows.index(device_id)
-        except ValueError:
-            return None, -1
+    (``row_hint`` is accepted for callers that keep one; the string search is already
+    cheaper than checking it.)"""
+    row = receiver_row(d, device_id)
+    if row < 0:
+        return None, -1
     meta = np.frombuffer(d.meta, dtype=FRAME_DTYPE)
     n = len(meta)
     if n:
         width = (n + 7) // 8
         packed = np.frombuffer(d.mask, dtype=np.uint8, count=width, offset=row * width)
-        bits = np.unpackbits(packed, count=n, bitorder="little").astype(bool)
+        bits = np.unpackbits(packed, count=n, bitorder="little").view(bool)
         mine = meta[bits]
     else:
         mine = meta
     cbp: list[tuple[float, float]] = []
     if d.cbp_t_s:
-        table = np.frombuffer(d.cbp, dtype="<f4").reshape(len(d.cbp_t_s), len(rows))
-        cbp = [(t, float(table[k, row])) for k, t in enumerate(d.cbp_t_s)]
+        n_rows = d.receivers.count("\n") - 1
+        table = np.frombuffer(d.cbp, dtype="<f4").reshape(len(d.cbp_t_s), n_rows)
+        col = table[:, row].tolist()
+        cbp = list(zip(d.cbp_t_s, col, strict=True))
     return Received(d.t_ns, mine, d.senders, d.frames, cbp), row

@@ -70,9 +70,15 @@ def meridian_radius_m(lat_deg: ArrayLike) -> FloatOrArray:
     return _out(WGS84_A * (1.0 - WGS84_E2) / (1.0 - WGS84_E2 * s * s) ** 1.5)[0]
 
 
+_SCALAR_TYPES = (float, int)
+
+
 def _scalars(*values: object) -> bool:
     # one point per call is the device processes' common case: math beats numpy's per-call cost
-    return all(isinstance(v, (float, int)) for v in values)
+    for v in values:
+        if type(v) is not float and not isinstance(v, _SCALAR_TYPES):
+            return False
+    return True
 
 
 def geodetic_to_ecef(
@@ -217,6 +223,10 @@ def enu_to_device(
     e: ArrayLike, n: ArrayLike, heading_deg: ArrayLike
 ) -> tuple[FloatOrArray, FloatOrArray]:
     """ENU offsets (m) from a device to the device frame: x along ``heading_deg``, y left."""
+    if _scalars(e, n, heading_deg):
+        ps = math.radians(heading_deg)  # type: ignore[arg-type]
+        ss, cs = math.sin(ps), math.cos(ps)
+        return (e * ss + n * cs, -e * cs + n * ss)  # type: ignore[operator]
     psi = np.radians(_arr(heading_deg))
     e, n = _arr(e), _arr(n)
     s, c = np.sin(psi), np.cos(psi)
@@ -228,6 +238,10 @@ def device_to_enu(
     x: ArrayLike, y: ArrayLike, heading_deg: ArrayLike
 ) -> tuple[FloatOrArray, FloatOrArray]:
     """Device-frame (x forward, y left, m) to ENU offsets (e, n) for a device heading."""
+    if _scalars(x, y, heading_deg):
+        ps = math.radians(heading_deg)  # type: ignore[arg-type]
+        ss, cs = math.sin(ps), math.cos(ps)
+        return (x * ss - y * cs, x * cs + y * ss)  # type: ignore[operator]
     psi = np.radians(_arr(heading_deg))
     x, y = _arr(x), _arr(y)
     s, c = np.sin(psi), np.cos(psi)
@@ -252,6 +266,9 @@ def geodetic_to_device(
 
 def heading_from_enu(de: ArrayLike, dn: ArrayLike) -> FloatOrArray:
     """Compass heading (deg in [0, 360)) of a displacement or velocity (de, dn)."""
+    if _scalars(de, dn):
+        hs = math.degrees(math.atan2(de, dn)) % 360.0  # type: ignore[arg-type]
+        return 0.0 if hs >= 360.0 else hs
     h = np.mod(np.degrees(np.arctan2(_arr(de), _arr(dn))), 360.0)
     # mod can return exactly 360.0 for tiny negative angles
     h = np.where(h >= 360.0, 0.0, h)
@@ -260,6 +277,9 @@ def heading_from_enu(de: ArrayLike, dn: ArrayLike) -> FloatOrArray:
 
 def enu_velocity(speed_mps: ArrayLike, heading_deg: ArrayLike) -> tuple[FloatOrArray, FloatOrArray]:
     """East and north velocity components (m/s) of a speed along a compass heading."""
+    if _scalars(speed_mps, heading_deg):
+        ps = math.radians(heading_deg)  # type: ignore[arg-type]
+        return (speed_mps * math.sin(ps), speed_mps * math.cos(ps))  # type: ignore[operator]
     psi = np.radians(_arr(heading_deg))
     v = _arr(speed_mps)
     return _out(v * np.sin(psi), v * np.cos(psi))  # type: ignore[return-value]

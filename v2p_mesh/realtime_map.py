@@ -21,6 +21,9 @@ from v2p_mesh.observation import Observation
 # Own frame when the own heading was never known: heading 90 deg makes the device frame
 # exactly ENU (x east, y north), the natural picture for a phone that has never moved.
 DEFAULT_FRAME_HEADING_DEG = 90.0
+# Up to this many records a loop of scalar maths is cheaper than numpy's per-call cost (a
+# phone tracks a handful of vehicles; a vehicle in a crowd, hundreds of VRUs).
+SMALL_MAP = 12
 
 
 class MapRecord(msgspec.Struct, frozen=True, kw_only=True):
@@ -116,6 +119,8 @@ class RealTimeMap:
         if not recs:
             empty = np.zeros(0)
             return RelativeState(ids, empty, empty.copy(), empty.copy(), empty.copy())
+        if len(recs) <= SMALL_MAP:
+            return self._relative_small(recs, ids, own, heading)
         lat = np.array([r.obs.lat_deg for r in recs])
         lon = np.array([r.obs.lon_deg for r in recs])
         h = np.array([r.obs.elev_m for r in recs])
@@ -132,3 +137,23 @@ class RealTimeMap:
             np.asarray(vx, dtype=float),
             np.asarray(vy, dtype=float),
         )
+
+    @staticmethod
+    def _relative_small(recs: list[MapRecord], ids: tuple[str, ...], own: Observation,
+                        heading: float) -> RelativeState:
+        xs, ys, vxs, vys = [], [], [], []
+        for r in recs:
+            o = r.obs
+            e, n, _u = geodesy.geodetic_to_enu(o.lat_deg, o.lon_deg, o.elev_m, own.lat_deg, own.lon_deg, own.elev_m)
+            x, y = geodesy.enu_to_device(e, n, heading)
+            if o.heading_deg is None:
+                vx = vy = 0.0
+            else:
+                ve, vn = geodesy.enu_velocity(o.speed_mps, o.heading_deg)
+                vx, vy = geodesy.enu_to_device(ve, vn, heading)
+            xs.append(x)
+            ys.append(y)
+            vxs.append(vx)
+            vys.append(vy)
+        return RelativeState(ids, np.array(xs, dtype=float), np.array(ys, dtype=float),
+                             np.array(vxs, dtype=float), np.array(vys, dtype=float))

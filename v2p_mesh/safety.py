@@ -26,7 +26,7 @@ from v2p_mesh.collision import PhoneAlert, Side, WarningDetector, WarningEvent, 
 from v2p_mesh.config import SafetyConfig
 from v2p_mesh.discrimination import discriminate, matches_vehicle
 from v2p_mesh.observation import Observation
-from v2p_mesh.realtime_map import DEFAULT_FRAME_HEADING_DEG, MapRecord, RealTimeMap
+from v2p_mesh.realtime_map import DEFAULT_FRAME_HEADING_DEG, SMALL_MAP, MapRecord, RealTimeMap
 from v2p_mesh.tracking import HeadingKeeper, Offsets, Tracker
 from v2p_mesh.zones import Classification, classify, zone_lengths
 
@@ -152,6 +152,8 @@ class _DeviceSafety:
 
     def _relevant(self, own: Observation, frame_heading: float) -> list[str]:
         """Targets of the right kind near enough to matter (vectorised prefilter on the map)."""
+        if len(self.map) <= SMALL_MAP:
+            return self._relevant_small(own)
         rel = self.map.relative(own, frame_heading)
         if not rel.ids:
             return []
@@ -160,6 +162,22 @@ class _DeviceSafety:
         dist = np.hypot(rel.x, rel.y)
         keep = kinds & (dist <= reach)
         return [i for i, k in zip(rel.ids, keep, strict=True) if k]
+
+    def _relevant_small(self, own: Observation) -> list[str]:
+        """``_relevant`` for a handful of records: the same test, one record at a time (the
+        distance does not depend on the frame's heading)."""
+        out = []
+        for r in self.map:
+            if r.kind != self.target_kind:
+                continue
+            o = r.obs
+            e, n, _u = geodesy.geodetic_to_enu(o.lat_deg, o.lon_deg, o.elev_m, own.lat_deg, own.lon_deg, own.elev_m)
+            if math.hypot(e, n) <= self._reach_one(own, o):  # type: ignore[arg-type]
+                out.append(r.device_id)
+        return out
+
+    def _reach_one(self, own: Observation, target: Observation) -> float:
+        raise NotImplementedError
 
     def _reach(self, own: Observation, ids: tuple[str, ...]) -> np.ndarray:
         raise NotImplementedError
@@ -186,6 +204,10 @@ class VehicleSafety(_DeviceSafety):
         z = zone_lengths(own.speed_mps, own.accel_long_mps2, self.cfg)
         reach = z.dts_mod + RELEVANCE_MARGIN_M + MAX_VRU_SPEED_MPS * self.cfg.prediction_horizon_s
         return np.full(len(ids), reach)
+
+    def _reach_one(self, own: Observation, target: Observation) -> float:
+        z = zone_lengths(own.speed_mps, own.accel_long_mps2, self.cfg)
+        return z.dts_mod + RELEVANCE_MARGIN_M + MAX_VRU_SPEED_MPS * self.cfg.prediction_horizon_s
 
     def _before_classify(self, own: Observation, now_s: float, frame_heading: float) -> None:
         for gone in [k for k in self.vru_types if k not in self.map]:
@@ -329,6 +351,10 @@ class PhoneSafety(_DeviceSafety):
             + MAX_VRU_SPEED_MPS * self.cfg.prediction_horizon_s
         )
 
+    def _reach_one(self, own: Observation, target: Observation) -> float:
+        z = zone_lengths(target.speed_mps, target.accel_long_mps2, self.cfg)
+        return z.dts_mod + RELEVANCE_MARGIN_M + MAX_VRU_SPEED_MPS * self.cfg.prediction_horizon_s
+
     def _classify_all(
         self, targets: list[str], own: Observation, now_s: float, frame_heading: float
     ) -> dict[str, tuple[Classification, float, float]]:
@@ -360,15 +386,12 @@ class PhoneSafety(_DeviceSafety):
         ve0, vn0, _ = geodesy.geodetic_to_enu(
             veh.lat_deg, veh.lon_deg, veh.elev_m, own.lat_deg, own.lon_deg, own.elev_m
         )
-        veh_e, veh_n = ve0 + vo.de_now, vn0 + vo.dn_now
-        xs, ys = geodesy.enu_to_device(
-            np.array([me.de_now, me.de_pred]) - veh_e,
-            np.array([me.dn_now, me.dn_pred]) - veh_n,
-            heading,
-        )
+        veh_e, veh_n = ve0 + vo.de_now, vn0 + vo.dn_now  # type: ignore[operator]
+        x_now, y_now = geodesy.enu_to_device(me.de_now - veh_e, me.dn_now - veh_n, heading)
+        x_pr, y_pr = geodesy.enu_to_device(me.de_pred - veh_e, me.dn_pred - veh_n, heading)
         c = classify(
-            (float(xs[0]), float(ys[0])),
-            (float(xs[1]), float(ys[1])),
+            (float(x_now), float(y_now)),
+            (float(x_pr), float(y_pr)),
             veh.speed_mps,
             veh.accel_long_mps2,
             veh.yaw_rate_dps,

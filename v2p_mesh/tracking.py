@@ -94,11 +94,15 @@ class Tracker:
                 keys.append(key)
                 lats.append(lat)
                 lons.append(lon)
-        e, n, _ = geodesy.geodetic_to_enu(
-            np.array(lats), np.array(lons), self._anchor[2], *self._anchor
-        )
-        for k, ei, ni in zip(keys, e, n, strict=True):
-            self._points[k] = (float(ei), float(ni))
+        if len(keys) == 1:  # a BSM core or a PSM without history: one point, no numpy
+            e1, n1, _ = geodesy.geodetic_to_enu(obs.lat_deg, obs.lon_deg, self._anchor[2], *self._anchor)
+            self._points[keys[0]] = (float(e1), float(n1))
+        else:
+            e, n, _ = geodesy.geodetic_to_enu(
+                np.array(lats), np.array(lons), self._anchor[2], *self._anchor
+            )
+            for k, ei, ni in zip(keys, e, n, strict=True):
+                self._points[k] = (float(ei), float(ni))
         if newest:
             self._latest_en = self._points[keys[0]]
         self._sorted = None

@@ -1,0 +1,174 @@
+"""``v2p bench device``: what one device costs per 100 ms tick, without processes.
+
+Runs every device of a scenario (default: the congestion study, 404 devices) and the
+shaper's logic in this one process, on an in-memory bus and a simulated clock, so each
+device sees exactly the deliveries it would see on the mesh, and times each device's tick
+(receive + logic + handing frames to the transport) on a clock that the other 403
+processes cannot disturb. It prints the cost per tick by kind and phase and the budget
+it implies: N devices x 10 Hz x cost must fit the machine's cores next to the router and
+the shaper. ``--profile FILE`` writes a cProfile of the device ticks only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import json
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from v2p_mesh.transport import Sample
+
+START_NS = 1_800_000_000_000_000_000
+
+
+class _Queue:
+    def __init__(self) -> None:
+        self.items: list[Sample] = []
+
+    def drain(self, limit: int = 1_000_000) -> list[Sample]:
+        out, self.items = self.items, []
+        return out
+
+    def recv(self, timeout_s: float) -> Sample | None:
+        return self.items.pop(0) if self.items else None
+
+    def close(self) -> None:
+        self.items = []
+
+
+class BenchBus:
+    """Exact-key subscriptions for devices, prefix subscriptions for the shaper: routing
+    costs next to nothing here, so the timings are the devices' own."""
+
+    def __init__(self) -> None:
+        self.exact: dict[str, list[_Queue]] = defaultdict(list)
+        self.prefix: list[tuple[str, _Queue]] = []
+        self.now_ns = START_NS
+        self.published = 0
+
+    def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        self.published += 1
+        s = Sample(key, payload, attachment, self.now_ns)
+        for q in self.exact.get(key, ()):
+            q.items.append(s)
+        for p, q in self.prefix:
+            if key.startswith(p):
+                q.items.append(s)
+
+    def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False) -> _Queue:
+        q = _Queue()
+        if key_expr.endswith("/**"):
+            self.prefix.append((key_expr[:-2], q))
+        else:
+            self.exact[key_expr].append(q)
+        return q
+
+    def close(self) -> None:
+        pass
+
+
+def run(scenario: Any, seconds: float, profile: str | None = None, progress: bool = True) -> dict[str, Any]:
+    from bridge.shaper import Shaper
+    from devices.logic import make_logic
+    from devices.runtime import DeviceRuntime, phase_for
+
+    bus = BenchBus()
+    shaper = Shaper(scenario, bus, "bench-shaper", "bench")
+    shaper.start_ns = START_NS
+    runtimes = []
+    for index, spec in enumerate(scenario.devices):
+        logic = make_logic(scenario, spec, index)
+        logic.start_ns = START_NS
+        rt = DeviceRuntime(logic, bus, "bench", duration_s=seconds, delivery_mode=scenario.channel.delivery)
+        runtimes.append((rt, int(phase_for(index, scenario.seed, 0.1) * 1e9)))
+    quantum_ns = int(scenario.channel.quantum_ms * 1e6)
+    events: list[tuple[int, int, int]] = []  # (time, order, who): who -1 = shaper
+    for i, (_rt, phase) in enumerate(runtimes):
+        heapq.heappush(events, (START_NS + phase, i + 1, i))
+    heapq.heappush(events, (START_NS + quantum_ns, 0, -1))
+    end_ns = START_NS + int(seconds * 1e9)
+    cost: dict[str, list[float]] = defaultdict(list)
+    shaper_s = 0.0
+    prof = None
+    if profile:
+        import cProfile
+
+        prof = cProfile.Profile()
+    wall0 = time.perf_counter()
+    next_print = wall0 + 5.0
+    perf = time.perf_counter
+    while events:
+        t_ns, order, who = heapq.heappop(events)
+        if t_ns > end_ns:
+            break
+        bus.now_ns = t_ns
+        if who < 0:
+            a = perf()
+            shaper.step(t_ns)
+            shaper_s += perf() - a
+            heapq.heappush(events, (t_ns + quantum_ns, 0, -1))
+            continue
+        rt, phase = runtimes[who]
+        t_s = (t_ns - START_NS - phase) / 1e9 + phase / 1e9
+        if prof is not None:
+            prof.enable()
+        a = perf()
+        rt.tick(t_s, t_ns)
+        dt = perf() - a
+        if prof is not None:
+            prof.disable()
+        cost[rt.logic.kind].append(dt)
+        heapq.heappush(events, (t_ns + 100_000_000, order, who))
+        if progress and perf() > next_print:
+            next_print = perf() + 5.0
+            print(f"  simulated {(t_ns - START_NS) / 1e9:5.1f} / {seconds:g} s", file=sys.stderr, flush=True)
+    if prof is not None and profile:
+        prof.dump_stats(profile)
+    sim_s = seconds
+    out: dict[str, Any] = {"scenario": scenario.name, "devices": len(runtimes), "simulated_s": sim_s,
+                           "wall_s": round(time.perf_counter() - wall0, 2), "per_tick_ms": {}}
+    total_dev_s = 0.0
+    for kind, vals in sorted(cost.items()):
+        arr = np.asarray(vals) * 1e3
+        total_dev_s += float(arr.sum()) / 1e3
+        out["per_tick_ms"][kind] = {"mean": round(float(arr.mean()), 4), "p50": round(float(np.median(arr)), 4),
+                                    "p99": round(float(np.percentile(arr, 99)), 4), "ticks": int(len(arr))}
+    out["devices_core_share"] = round(total_dev_s / sim_s, 3)
+    out["shaper_core_share"] = round(shaper_s / sim_s, 3)
+    out["frames_delivered"] = shaper.stats.frames_delivered
+    out["deliveries_published"] = shaper.stats.deliveries_published
+    return out
+
+
+def main(argv: Sequence[str]) -> int:
+    from v2p_mesh.errors import V2PError
+    from v2p_mesh.scenario import load_scenario
+
+    p = argparse.ArgumentParser(prog="v2p bench device", description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="congestion-study")
+    p.add_argument("--seconds", type=float, default=5.0, help="simulated seconds (default 5)")
+    p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE")
+    p.add_argument("--profile", metavar="FILE", help="cProfile of the device ticks")
+    p.add_argument("--json", metavar="FILE", help="also write the numbers here")
+    a = p.parse_args(list(argv))
+    try:
+        scenario = load_scenario(a.scenario, a.set)
+    except V2PError as exc:
+        print(f"v2p bench device: error: {exc}", file=sys.stderr)
+        return 1
+    print(f"{scenario.name}: {len(scenario.devices)} devices, {a.seconds:g} simulated s in one process",
+          file=sys.stderr)
+    res = run(scenario, a.seconds, a.profile)
+    for kind, s in res["per_tick_ms"].items():
+        print(f"  {kind:8s} per tick  mean {s['mean']:.3f} ms  p50 {s['p50']:.3f}  p99 {s['p99']:.3f}  ({s['ticks']} ticks)")
+    print(f"  all devices need {res['devices_core_share']:.2f} cores at 10 Hz; the shaper {res['shaper_core_share']:.2f}")
+    if a.json:
+        Path(a.json).write_text(json.dumps(res, indent=1))
+    return 0
