@@ -12,6 +12,7 @@ bytes delivered are the bytes sent. Several shapers can split the cells between 
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import signal
 import sys
@@ -31,6 +32,7 @@ from v2p_mesh.delivery import (
     KIND_CODES,
     build_delivery,
     decode_presence,
+    delivery_slots,
     decode_tx_header,
 )
 from v2p_mesh.errors import V2PError
@@ -60,8 +62,22 @@ class ShaperStats:
     frames_delivered: int = 0
     presence: int = 0
     loop_overruns: int = 0
+    max_payload_bytes: int = 0
+    catch_up_windows: int = 0  # extra quanta settled in one step because the shaper fell behind
     busy_s: float = 0.0
+    publish_s: float = 0.0  # of busy_s: handing deliveries to the transport
+    drain_s: float = 0.0  # of busy_s: taking transmissions off the transport
     loops: int = 0
+
+
+def _runs(refs: np.ndarray) -> tuple[list[int], np.ndarray]:
+    """(the refs of each run of equal values, the run index of every element): pairs come
+    frame by frame, so this is np.unique without the sort (a frame split over two runs
+    only costs its bytes twice)."""
+    if not len(refs):
+        return [], np.zeros(0, dtype=np.int64)
+    new = np.r_[True, refs[1:] != refs[:-1]]
+    return refs[new].tolist(), np.cumsum(new) - 1
 
 
 def max_range_m(cfg: Any) -> float:
@@ -103,19 +119,25 @@ class Shaper:
         self._last_until_s = 0.0
         self._next_ref = 0
         self._frames: dict[int, FrameRec] = {}
-        # pairs waiting for their delivery time: frame ref, receiver index, due (wall ns)
-        self._p_ref = np.zeros(0, dtype=np.int64)
-        self._p_rx = np.zeros(0, dtype=np.int64)
-        self._p_due = np.zeros(0, dtype=np.int64)
-        self._cbp_pending: list[tuple[float, np.ndarray]] = []
+        # pairs waiting for their delivery time, per delivery slot (-1: every step):
+        # frame refs, receiver indices, due times (wall ns); and how many wait per frame
+        self._pending: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._refcount: dict[int, int] = {}
+        # channel.schedule = "tick": each receiver's batch goes out in its delivery slot
+        self.slots = delivery_slots(self.cfg)
+        self._slot_k = 0  # the next slot boundary (start + k * quantum) to publish
+        # CBP values not yet delivered, per slot (-1: receivers served every step)
+        self._cbp_pending: dict[int, list[tuple[float, np.ndarray]]] = {
+            j: [] for j in [-1, *range(self.slots if self.slots > 1 else 0)]}
         self._roster_dirty = True
-        self._cells_list: list[str] = []
+        self._cells_list: list[tuple[str, int]] = []
         self._dev_cell = np.full(1, -1, dtype=np.int64)
         self._dev_row = np.full(1, -1, dtype=np.int64)
+        self._dev_slot = np.full(1, -1, dtype=np.int64)
         self._ids: list[str] = []  # device index -> id
         self._kinds: list[str] = []
-        self._cell_of: dict[int, str] = {}
-        self._rows: dict[str, list[int]] = {}  # owned cell -> device indices in row order
+        self._cell_of: dict[int, tuple[str, int]] = {}  # device -> (cell, delivery slot)
+        self._rows: dict[tuple[str, int], list[int]] = {}  # owned (cell, slot) -> device indices in row order
         self._subs = self._subscribe()
         self._ctl = transport.subscribe(keys.control_key(run_id), capacity=64)
         self.stopped = False
@@ -159,9 +181,10 @@ class Shaper:
         self._kinds[idx] = kind
         return idx
 
-    def _set_cell(self, idx: int, cell: str) -> None:
-        if self._cell_of.get(idx) != cell:
-            self._cell_of[idx] = cell
+    def _set_cell(self, idx: int, cell: str, slot: int = -1) -> None:
+        group = (cell, slot if self.slots > 1 and 0 <= slot < self.slots else -1)
+        if self._cell_of.get(idx) != group:
+            self._cell_of[idx] = group
             self._roster_dirty = True
 
     def poll_control(self) -> None:
@@ -192,7 +215,7 @@ class Shaper:
                     continue
                 idx = self._device(parts[3], p.kind)
                 self.air.set_position(idx, p.e_m, p.n_m)
-                self._set_cell(idx, parts[2])
+                self._set_cell(idx, parts[2], p.slot)
                 self.stats.presence += 1
                 continue
             if len(parts) != 5 or s.attachment is None:
@@ -207,7 +230,7 @@ class Shaper:
                 continue
             idx = self._device(dev, h.kind)
             self.air.set_position(idx, h.e_m, h.n_m)
-            self._set_cell(idx, cell)
+            self._set_cell(idx, cell, h.slot)
             t_ready = (h.t_ns - self.start_ns) / 1e9
             ref = self._next_ref
             self._next_ref += 1
@@ -250,13 +273,30 @@ class Shaper:
         samples: list[Sample] = []
         for sub in self._subs:
             samples.extend(sub.drain())
+        self.stats.drain_s += time.perf_counter() - t0
+
         txs = self._ingest(samples)
         until_s = max(self._last_until_s, (now_ns - self.hold_ns - self.start_ns) / 1e9)
-        res = self.air.resolve(txs, until_s)
-        self._last_until_s = until_s
-        self.metrics.add(res, self._kinds, self._ids, receivers=self._owned_mask(res.n_devices))
-        self._schedule(res)
-        self._collect_cbp(res)
+        # After a stall (a saturated machine) settle the backlog one quantum at a time: the
+        # interference of a window grows with the square of the frames in it, so one big
+        # window would make the next step slower still and the shaper would never catch up.
+        q = self.quantum_ns / 1e9
+        t = self._last_until_s
+        while True:
+            t_next = until_s if until_s - t <= 1.5 * q else t + q
+            if t_next >= until_s:
+                batch, txs = txs, []
+            else:
+                cut = bisect.bisect_left([x.t_ready_s for x in txs], t_next)
+                batch, txs = txs[:cut], txs[cut:]
+            res = self.air.resolve(batch, t_next)
+            self._last_until_s = t = t_next
+            self.metrics.add(res, self._kinds, self._ids, receivers=self._owned_mask(res.n_devices))
+            self._schedule(res)
+            self._collect_cbp(res)
+            if t >= until_s:
+                break
+            self.stats.catch_up_windows += 1
         self._flush(now_ns)
         self.stats.busy_s += time.perf_counter() - t0
         self.stats.loops += 1
@@ -273,104 +313,177 @@ class Shaper:
             return
         self._roster_dirty = False
         n = len(self._ids)
-        self._dev_cell = np.full(max(n, 1), -1, dtype=np.int64)
+        self._dev_cell = np.full(max(n, 1), -1, dtype=np.int64)  # index into _cells_list
         self._dev_row = np.full(max(n, 1), -1, dtype=np.int64)
-        members: dict[str, set[int]] = defaultdict(set)
-        for idx, cell in self._cell_of.items():
-            if self.owns(cell):
-                members[cell].add(idx)
+        members: dict[tuple[str, int], set[int]] = defaultdict(set)
+        for idx, group in self._cell_of.items():
+            if self.owns(group[0]):
+                members[group].add(idx)
         self._cells_list = sorted(members)
-        rows: dict[str, list[int]] = {}
-        for code, cell in enumerate(self._cells_list):
-            keep = [i for i in self._rows.get(cell, []) if i in members[cell]]
+        rows: dict[tuple[str, int], list[int]] = {}
+        for code, group in enumerate(self._cells_list):
+            keep = [i for i in self._rows.get(group, []) if i in members[group]]
             kept = set(keep)
-            keep.extend(sorted(members[cell] - kept))
-            rows[cell] = keep
+            keep.extend(sorted(members[group] - kept))
+            rows[group] = keep
             self._dev_cell[keep] = code
             self._dev_row[keep] = np.arange(len(keep))
         self._rows = rows
+        self._dev_slot = np.full(max(n, 1), -1, dtype=np.int64)
+        for idx, group in self._cell_of.items():
+            self._dev_slot[idx] = group[1]
 
     def _schedule(self, res: Any) -> None:
-        """Queue every received (frame, receiver) pair for delivery at t_tx + latency."""
+        """Queue every received (frame, receiver) pair for delivery at t_tx + latency, in
+        the bucket of the receiver's delivery slot."""
         for ref in res.queue_dropped_ref:
             self._frames.pop(int(ref), None)
         refs = np.asarray(res.delivery_ref, dtype=np.int64)
-        delivered = set(np.unique(refs).tolist()) if len(refs) else set()
+        rx = np.asarray(res.delivery_receiver, dtype=np.int64)
+        lat = np.asarray(res.delivery_latency_s, dtype=np.float64)
+        if len(refs) and bool(np.any(refs[1:] < refs[:-1])):
+            order = np.argsort(refs, kind="stable")
+            refs, rx, lat = refs[order], rx[order], lat[order]
+        starts = np.flatnonzero(np.r_[True, refs[1:] != refs[:-1]]) if len(refs) else np.zeros(0, np.int64)
+        delivered = set(refs[starts].tolist())
         for ref in np.asarray(res.frame_ref).tolist():
             if ref not in delivered:  # resolved, heard by nobody
                 self._frames.pop(int(ref), None)
         if len(refs) == 0:
             return
-        rx = np.asarray(res.delivery_receiver, dtype=np.int64)
-        lat = np.asarray(res.delivery_latency_s, dtype=np.float64)
-        order = np.argsort(refs, kind="stable")
-        refs, rx, lat = refs[order], rx[order], lat[order]
-        starts = np.r_[0, np.flatnonzero(np.diff(refs)) + 1]
+        counts = np.diff(np.r_[starts, len(refs)])
         frame_lat = np.minimum.reduceat(lat, starts)
         t_tx = np.empty(len(starts), dtype=np.int64)
-        for k, (ref, fl) in enumerate(zip(refs[starts].tolist(), frame_lat.tolist(), strict=False)):
+        refcount = self._refcount
+        for k, (ref, fl, cnt) in enumerate(zip(refs[starts].tolist(), frame_lat.tolist(), counts.tolist(),
+                                               strict=True)):
             rec = self._frames[ref]
             rec.latency_us = int(fl * 1e6)
             t_tx[k] = rec.t_tx_ns
-        due = np.repeat(t_tx, np.diff(np.r_[starts, len(refs)])) + (lat * 1e9).astype(np.int64)
-        self._p_ref = np.concatenate([self._p_ref, refs])
-        self._p_rx = np.concatenate([self._p_rx, rx])
-        self._p_due = np.concatenate([self._p_due, due])
+            refcount[ref] = refcount.get(ref, 0) + cnt
+        due = np.repeat(t_tx, counts) + (lat * 1e9).astype(np.int64)
+        if self.slots <= 1:
+            self._append_pending(-1, refs, rx, due)
+            return
+        self._ensure_roster()
+        n_dev = len(self._dev_slot)
+        slot_of = np.where(rx < n_dev, self._dev_slot[np.minimum(rx, n_dev - 1)], -1)
+        for slot in np.unique(slot_of).tolist():
+            part = slot_of == slot
+            self._append_pending(int(slot), refs[part], rx[part], due[part])
+
+    def _append_pending(self, slot: int, refs: np.ndarray, rx: np.ndarray, due: np.ndarray) -> None:
+        got = self._pending.get(slot)
+        if got is None:
+            self._pending[slot] = (refs, rx, due)
+        else:
+            self._pending[slot] = (np.concatenate([got[0], refs]), np.concatenate([got[1], rx]),
+                                   np.concatenate([got[2], due]))
+
+    def _release(self, refs: np.ndarray) -> None:
+        """Pairs of these frames left the queue (delivered or dropped): forget frames none
+        of whose pairs is still waiting."""
+        if not len(refs):
+            return
+        starts = np.flatnonzero(np.r_[True, refs[1:] != refs[:-1]])
+        cnt = np.diff(np.r_[starts, len(refs)])
+        refcount = self._refcount
+        for ref, c in zip(refs[starts].tolist(), cnt.tolist(), strict=True):
+            left = refcount.get(ref, 0) - c
+            if left > 0:
+                refcount[ref] = left
+            else:
+                refcount.pop(ref, None)
+                self._frames.pop(ref, None)
 
     def _collect_cbp(self, res: Any) -> None:
         for k, t_s in enumerate(np.asarray(res.cbp_interval_start_s).tolist()):
-            self._cbp_pending.append((float(t_s), np.asarray(res.cbp[k], dtype=np.float32)))
+            row = (float(t_s), np.asarray(res.cbp[k], dtype=np.float32))
+            for pending in self._cbp_pending.values():
+                pending.append(row)
 
     def _flush(self, now_ns: int) -> None:
-        horizon = now_ns  # never before its modelled time: late by up to one quantum instead
-        sel = self._p_due <= horizon
-        cbp = self._cbp_pending
-        if not sel.any() and not cbp:
-            return
-        refs, rx = self._p_ref[sel], self._p_rx[sel]
-        keep = ~sel
-        self._p_ref, self._p_rx, self._p_due = self._p_ref[keep], self._p_rx[keep], self._p_due[keep]
-        self._cbp_pending = []
+        """Publish what is due: every step for receivers without a slot; with
+        ``schedule = "tick"``, each slot's receivers at the slot boundaries passed since the
+        last step (all their pairs due by now, the CBP values not yet sent to that slot)."""
+        slots = [-1]
+        if self.slots > 1 and self.start_ns is not None:
+            q = self.quantum_ns
+            while self.start_ns + self._slot_k * q <= now_ns:
+                slots.append(self._slot_k % self.slots)
+                self._slot_k += 1
         self._ensure_roster()
+        for slot in dict.fromkeys(slots):
+            self._flush_slot(now_ns, slot)
+
+    def _flush_slot(self, now_ns: int, slot: int) -> None:
+        cbp = self._cbp_pending.get(slot, [])
+        bucket = self._pending.get(slot)
+        if bucket is None and not cbp:
+            return
+        if bucket is not None:
+            p_ref, p_rx, p_due = bucket
+            # never before its modelled time: late by up to one quantum (or one slot) instead
+            sel = p_due <= now_ns
+            refs, rx = p_ref[sel], p_rx[sel]
+            if sel.all():
+                del self._pending[slot]
+            else:
+                keep = ~sel
+                self._pending[slot] = (p_ref[keep], p_rx[keep], p_due[keep])
+        else:
+            refs = rx = np.zeros(0, dtype=np.int64)
         n_dev = len(self._dev_cell)
-        ok = rx < n_dev
-        refs, rx = refs[ok], rx[ok]
-        codes = self._dev_cell[rx]
-        owned = codes >= 0
-        refs, rx, codes = refs[owned], rx[owned], codes[owned]
-        cells_with_cbp = range(len(self._cells_list)) if cbp else []
-        for code in sorted(set(np.unique(codes).tolist()) | set(cells_with_cbp)):
+        codes = np.where(rx < n_dev, self._dev_cell[np.minimum(rx, n_dev - 1)], -1)
+        # pairs for receivers that left every owned cell are dropped
+        here = codes >= 0
+        if not here.all():
+            self._release(refs[~here])
+            refs, rx, codes = refs[here], rx[here], codes[here]
+        if not len(refs) and not cbp:
+            return
+        self._cbp_pending[slot] = []
+        groups = set(np.unique(codes).tolist())
+        if cbp:
+            groups |= {c for c, g in enumerate(self._cells_list) if g[1] == slot}
+        for code in sorted(groups):
             part = codes == code
             self._publish_cell(self._cells_list[code], refs[part], rx[part], cbp, now_ns)
-        still = set(np.unique(self._p_ref).tolist())
-        for ref in np.unique(refs).tolist():
-            if ref not in still:
-                self._frames.pop(ref, None)
+        self._release(refs)
 
-    def _publish_cell(self, cell: str, refs: np.ndarray, rx: np.ndarray,
+    def _publish_cell(self, group: tuple[str, int], refs: np.ndarray, rx: np.ndarray,
                       cbp: list[tuple[float, np.ndarray]], now_ns: int) -> None:
-        row_idx = self._rows.get(cell, [])
+        cell, slot = group
+        row_idx = self._rows.get(group, [])
         if not row_idx:
             return
         rows = [self._ids[i] for i in row_idx]
-        uniq, col = np.unique(refs, return_inverse=True)
-        uniq_list = [r for r in uniq.tolist()]
-        meta = np.zeros(len(uniq_list), dtype=FRAME_DTYPE)
+        uniq_list, col = _runs(refs)
+        recs = [self._frames[ref] for ref in uniq_list]
         senders: list[str] = []
         sender_idx: dict[str, int] = {}
-        chunks: list[bytes] = []
-        offset = 0
-        for j, ref in enumerate(uniq_list):
-            rec = self._frames[ref]
+        sidx = []
+        for rec in recs:
             si = sender_idx.get(rec.sender_id)
             if si is None:
                 si = sender_idx[rec.sender_id] = len(senders)
                 senders.append(rec.sender_id)
-            meta[j] = (si, rec.kind, rec.msg_id, rec.t_tx_ns, rec.latency_us, rec.lat_deg, rec.lon_deg,
-                       rec.speed_mps, rec.heading_deg, offset, len(rec.frame))
-            chunks.append(rec.frame)
-            offset += len(rec.frame)
-        mask = np.zeros((len(rows), len(uniq_list)), dtype=bool)
+            sidx.append(si)
+        chunks = [rec.frame for rec in recs]
+        lengths = np.fromiter(map(len, chunks), np.int64, len(chunks))
+        meta = np.zeros(len(recs), dtype=FRAME_DTYPE)
+        meta["sender"] = sidx
+        meta["kind"] = [r.kind for r in recs]
+        meta["msg_id"] = [r.msg_id for r in recs]
+        meta["t_tx_ns"] = [r.t_tx_ns for r in recs]
+        meta["model_latency_us"] = [r.latency_us for r in recs]
+        meta["lat_deg"] = [r.lat_deg for r in recs]
+        meta["lon_deg"] = [r.lon_deg for r in recs]
+        meta["speed_mps"] = [r.speed_mps for r in recs]
+        meta["heading_deg"] = [r.heading_deg for r in recs]
+        meta["offset"] = np.cumsum(lengths) - lengths
+        meta["length"] = lengths
+        mask = np.zeros((len(rows), len(recs)), dtype=bool)
         if len(refs):
             mask[self._dev_row[rx], col] = True
         cbp_t = [t for t, _row in cbp]
@@ -384,7 +497,10 @@ class Shaper:
         frames = b"".join(chunks)
         if self.cfg.delivery == "cell":
             payload = build_delivery(self.name, now_ns, rows, senders, meta, frames, mask, cbp_t, cbp_tab)
-            self.transport.publish(keys.rx_cell_key(cell), payload)
+            self.stats.max_payload_bytes = max(self.stats.max_payload_bytes, len(payload))
+            t0 = time.perf_counter()
+            self.transport.publish(keys.rx_slot_key(cell, slot) if slot >= 0 else keys.rx_cell_key(cell), payload)
+            self.stats.publish_s += time.perf_counter() - t0
             self.stats.deliveries_published += 1
         else:
             for k, dev in enumerate(rows):
@@ -411,6 +527,10 @@ class Shaper:
             "frames_delivered": self.stats.frames_delivered,
             "presence": self.stats.presence,
             "busy_s": round(self.stats.busy_s, 3),
+            "publish_s": round(self.stats.publish_s, 3),
+            "drain_s": round(self.stats.drain_s, 3),
+            "catch_up_windows": self.stats.catch_up_windows,
+            "max_payload_bytes": self.stats.max_payload_bytes,
             "loops": self.stats.loops,
             "loop_overruns": self.stats.loop_overruns,
         }
@@ -458,8 +578,13 @@ def main(argv: Sequence[str]) -> int:
         print(f"ready shaper {args.name} cells={args.cells or 'all'}", flush=True)
         q = shaper.quantum_ns
         next_ns = (time.time_ns() // q + 1) * q
+        aligned = False
         while not stop.is_set() and not shaper.stopped:
             now = time.time_ns()
+            if not aligned and shaper.start_ns is not None:
+                # steps on the run's own grid (tick 0 + k quanta): the delivery slots start there
+                aligned = True
+                next_ns = shaper.start_ns + max(0, -(-(now - shaper.start_ns) // q)) * q
             if now < next_ns:
                 time.sleep((next_ns - now) / 1e9)
             elif now - next_ns > q:

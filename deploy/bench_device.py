@@ -78,6 +78,7 @@ def run(scenario: Any, seconds: float, profile: str | None = None, progress: boo
     from bridge.shaper import Shaper
     from devices.logic import make_logic
     from devices.runtime import DeviceRuntime, phase_for
+    from v2p_mesh.delivery import delivery_slots
 
     bus = BenchBus()
     shaper = Shaper(scenario, bus, "bench-shaper", "bench")
@@ -86,8 +87,10 @@ def run(scenario: Any, seconds: float, profile: str | None = None, progress: boo
     for index, spec in enumerate(scenario.devices):
         logic = make_logic(scenario, spec, index)
         logic.start_ns = START_NS
-        rt = DeviceRuntime(logic, bus, "bench", duration_s=seconds, delivery_mode=scenario.channel.delivery)
-        runtimes.append((rt, int(phase_for(index, scenario.seed, 0.1) * 1e9)))
+        phase = phase_for(index, scenario.seed, 0.1)
+        rt = DeviceRuntime(logic, bus, "bench", duration_s=seconds, delivery_mode=scenario.channel.delivery,
+                           phase_s=phase, slots=delivery_slots(scenario.channel))
+        runtimes.append((rt, int(phase * 1e9)))
     quantum_ns = int(scenario.channel.quantum_ms * 1e6)
     events: list[tuple[int, int, int]] = []  # (time, order, who): who -1 = shaper
     for i, (_rt, phase) in enumerate(runtimes):

@@ -113,6 +113,9 @@ def main(argv: Sequence[str]) -> int:
         "latency_ms_p99": report["latency_ms"]["p99"],
         "pss_mb_per_device": report["pss_mb_per_device"],
         "cpu_share": report.get("services_cpu_share"),
+        "device_cpu_ms_per_s": report.get("cpu_ms_per_s_per_device"),
+        "shaper_tx_late": sum(s.get("tx_late", 0) for s in shapers),
+        "shaper_loop_overruns": sum(s.get("loop_overruns", 0) for s in shapers),
         "raw": raw,
     }
     (out / "bench.json").write_text(json.dumps(result, indent=2))
@@ -123,6 +126,9 @@ def main(argv: Sequence[str]) -> int:
     print(f"  latency p50 / p99   {result['latency_ms_p50']} / {result['latency_ms_p99']} ms")
     print(f"  PSS per device      {result['pss_mb_per_device']} MB (median)")
     print(f"  CPU (share of one core) {result['cpu_share']}")
+    print(f"  CPU per device      {result['device_cpu_ms_per_s']} ms/s (median, all threads)")
+    print(f"  shaper behind       {result['shaper_tx_late']} late transmissions, "
+          f"{result['shaper_loop_overruns']} loop overruns")
     if raw:
         print(f"raw zenoh pub/sub: {raw['processes']} processes, {raw['msgs_per_s']:.0f} msg/s "
               f"(of {raw['expected_per_s']}), latency p50 / p99 {raw['latency_ms_p50']} / {raw['latency_ms_p99']} ms")

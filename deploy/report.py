@@ -32,6 +32,15 @@ def warning_items(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return items
 
 
+def _cpu_by_kind(devices: list[dict[str, Any]]) -> dict[str, float]:
+    """Median CPU time (all threads) per second of run, by device kind, in ms."""
+    by: dict[str, list[float]] = {}
+    for d in devices:
+        if d.get("cpu_share") is not None:
+            by.setdefault(d.get("kind", "?"), []).append(d["cpu_share"])
+    return {k: round(1e3 * statistics.median(v), 3) for k, v in sorted(by.items())}
+
+
 def build_report(scenario: Any, out: Path, events: list[dict[str, Any]], pss_samples: dict[str, float],
                  up_s: float | None, wall_s: float, interrupted: bool, plots: bool = True,
                  exit_codes: dict[str, int | None] | None = None) -> dict[str, Any]:
@@ -72,6 +81,7 @@ def build_report(scenario: Any, out: Path, events: list[dict[str, Any]], pss_sam
         "tick_miss_ratio": round(missed / (ticks + missed), 6) if ticks + missed else None,
         "latency_ms": lat.summary_ms(),
         "pss_mb_per_device": round(statistics.median(pss), 2) if pss else None,
+        "cpu_ms_per_s_per_device": _cpu_by_kind(devices),
         "shapers": [s.get("summary", {}) for s in shapers],
         "device_failures": failures,
     }

@@ -44,10 +44,10 @@ from v2p_mesh.j2735.peek import BsmCore, peek_bsm_core
 from v2p_mesh.mobility import (
     GpsNoise,
     Kinematics,
+    Track,
     device_rng,
     has_gps_fix,
     sensor_reading,
-    state_at,
 )
 from v2p_mesh.observation import KIND_TO_VRU, Observation
 from v2p_mesh.path_history import Breadcrumb, PathHistoryBuilder
@@ -165,6 +165,7 @@ class _DeviceLogic:
         self.precision = scenario.channel.cell_precision
         self.gps = GpsNoise(device_rng(scenario.seed, index, "gps"), spec.gps_noise_m)
         self.imu_rng = device_rng(scenario.seed, index, "imu")
+        self.track = Track(spec, scenario)
         self.policy_rng = device_rng(scenario.seed, index, "policy")
         self.temp_id = temp_id_of(spec.id)
         self.msg_cnt = 0
@@ -191,7 +192,7 @@ class _DeviceLogic:
 
     # -- own state -----------------------------------------------------------------------------
     def _sense(self, t_s: float) -> tuple[Kinematics, Any, float, float, bool]:
-        kin = state_at(self.spec, self.scenario, t_s)
+        kin = self.track.at(t_s)
         reading = sensor_reading(kin, self.imu_rng, self.sensor_kind, scale=self.spec.sensor_noise)
         fix = has_gps_fix(self.spec, t_s)
         if fix:
@@ -230,31 +231,29 @@ class _DeviceLogic:
         return Breadcrumb(t_s, float(e), float(n), lat, lon, kin.speed_mps, heading)
 
     # -- receive ---------------------------------------------------------------------------------
-    def on_deliveries(self, batch: list[tuple[Received, int]]) -> None:
-        """What arrived since the last tick; ``recv_ns`` is each delivery's arrival time.
-        Per delivery a few numpy calls on its rows (no concatenation of structured rows:
-        numpy's dtype promotion costs more than the work), per frame only the decodes the
+    def on_received(self, got: Received) -> None:
+        """What arrived since the last tick, as one table (``got.recv_ns`` is each row's
+        arrival time): a few numpy calls on its rows, per frame only the decodes the
         modules need."""
-        for got, recv_ns in batch:
-            for t, frac in got.cbp:
-                if frac == frac:  # not nan
-                    self.cbp_latest = frac
-                    self.cbp_series.append((t, frac))
-            meta = got.meta
-            n = len(meta)
-            if not n:
-                continue
-            self._lat_pending.append(recv_ns - meta["t_tx_ns"])
-            self._mlat_pending.append(meta["model_latency_us"])
-            is_bsm = meta["msg_id"] == BSM_ID
-            n_bsm = int(np.count_nonzero(is_bsm))
-            self.frames_received[BSM_ID] += n_bsm
-            self.frames_received[PSM_ID] += n - n_bsm
-            self._heard(got, recv_ns)
-            for i in np.flatnonzero(self._wanted(meta, is_bsm)).tolist():
-                self._decode(got, i)
-        if len(self._lat_pending) >= 64:
+        for t, frac in got.cbp:
+            if frac == frac:  # not nan
+                self.cbp_latest = frac
+                self.cbp_series.append((t, frac))
+        meta = got.meta
+        n = len(meta)
+        if not n:
+            return
+        self._lat_pending.append(got.recv_ns - meta["t_tx_ns"])
+        self._mlat_pending.append(meta["model_latency_us"])
+        if len(self._lat_pending) >= 32:
             self._flush_latency()
+        is_bsm = meta["msg_id"] == BSM_ID
+        n_bsm = int(np.count_nonzero(is_bsm))
+        self.frames_received[BSM_ID] += n_bsm
+        self.frames_received[PSM_ID] += n - n_bsm
+        self._heard(got)
+        for i in np.flatnonzero(self._wanted(meta, is_bsm)).tolist():
+            self._decode(got, i)
 
     def _flush_latency(self) -> None:
         if self._lat_pending:
@@ -262,7 +261,7 @@ class _DeviceLogic:
             self.model_latency.add(np.concatenate(self._mlat_pending) / 1e6)
             self._lat_pending, self._mlat_pending = [], []
 
-    def _heard(self, got: Received, recv_ns: int) -> None:
+    def _heard(self, got: Received) -> None:
         """Bookkeeping on every heard frame (numpy rows; nothing decoded)."""
 
     def _wanted(self, meta: np.ndarray, is_bsm: np.ndarray) -> np.ndarray:
@@ -474,10 +473,9 @@ class PhoneLogic(_DeviceLogic):
         loss = float(np.asarray(path_loss_db(np.array([max(range_m, 1.0)]), cfg))[0])
         return min(cfg.tx_power_phone_dbm, cfg.sensitivity_dbm + loss + 3.0)
 
-    def _heard(self, got: Received, recv_ns: int) -> None:
+    def _heard(self, got: Received) -> None:
         if self.policy_name not in ("paper", "j2945"):
             return
-        t = (recv_ns - self.start_ns) / 1e9
         here = self._last_reported
         m = got.meta
         wanted = m["msg_id"] == PSM_ID
@@ -487,11 +485,11 @@ class PhoneLogic(_DeviceLogic):
         if not len(idx):
             return
         rows = m[idx]
-        senders = got.senders
-        for s_i, lat, lon, speed, heading in zip(rows["sender"].tolist(), rows["lat_deg"].tolist(),
-                                                 rows["lon_deg"].tolist(), rows["speed_mps"].tolist(),
-                                                 rows["heading_deg"].tolist(), strict=True):
-            self._vru_rows[senders[s_i]] = (lat, lon, speed, heading, t)
+        t_rx = ((got.recv_ns[idx] - self.start_ns) / 1e9).tolist()
+        for i, lat, lon, speed, heading, t in zip(idx.tolist(), rows["lat_deg"].tolist(), rows["lon_deg"].tolist(),
+                                                  rows["speed_mps"].tolist(), rows["heading_deg"].tolist(), t_rx,
+                                                  strict=True):
+            self._vru_rows[got.sender(i)] = (lat, lon, speed, heading, t)
 
     def _observe(self, obs: Observation, t_s: float) -> None:
         if obs.kind == "vehicle":

@@ -27,7 +27,7 @@ class DeviceArgs(msgspec.Struct, frozen=True):
     start_timeout_s: float = 120.0
     # the router and the shaper are the mesh and the air every device depends on: when the
     # machine is saturated they get the CPU first, and devices show it as tick misses
-    nice: int = 5
+    nice: int = int(os.environ.get("V2P_DEVICE_NICE", "5"))
     asn_files: tuple[str, ...] = ()  # the user's own licensed J2735 ASN.1 files (default: built-in)
 
 
@@ -42,6 +42,7 @@ def run_device(args: DeviceArgs) -> int:
         write_stats,
     )
     from v2p_mesh import keys
+    from v2p_mesh.delivery import delivery_slots
     from v2p_mesh.scenario import load_resolved
 
     if args.nice:
@@ -62,6 +63,7 @@ def run_device(args: DeviceArgs) -> int:
             duration_s=scenario.duration_s,
             delivery_mode=scenario.channel.delivery,
             phase_s=phase_for(index, scenario.seed, 0.1),
+            slots=delivery_slots(scenario.channel),
         )
         install_signal_handlers(rt.stop_event)
         transport.declare_token(keys.alive_key(logic.kind, args.device_id))

@@ -23,13 +23,15 @@ import msgspec
 from devices.clock import TickClock
 from v2p_mesh import keys
 from v2p_mesh.delivery import (
+    Delivery,
     Presence,
     Received,
     TxHeader,
     decode_delivery,
     encode_presence,
     encode_tx_header,
-    for_receiver,
+    gather,
+    receiver_slot,
 )
 from v2p_mesh.errors import V2PError
 from v2p_mesh.transport import Transport
@@ -58,7 +60,7 @@ class DeviceLogic(Protocol):
 
     def step(self, t_s: float, now_ns: int) -> StepResult: ...
 
-    def on_deliveries(self, batch: list[tuple[Received, int]]) -> None: ...
+    def on_received(self, got: Received) -> None: ...
 
     def stats(self) -> dict[str, Any]: ...
 
@@ -88,6 +90,7 @@ class DeviceRuntime:
         period_s: float = 0.1,
         phase_s: float = 0.0,
         presence_every_s: float = 0.5,
+        slots: int = 1,
     ) -> None:
         self.logic = logic
         self.transport = transport
@@ -97,6 +100,9 @@ class DeviceRuntime:
         self.period_s = period_s
         self.phase_s = phase_s
         self.presence_every_s = presence_every_s
+        # channel.schedule = "tick": the shaper publishes this device's batch in its slot
+        self.slots = slots
+        self.slot = receiver_slot(phase_s, slots, period_s) if slots > 1 else -1
         self.stop_event = threading.Event()
         self.clock: TickClock | None = None
         self.sent = 0
@@ -104,9 +110,9 @@ class DeviceRuntime:
         self.decode_errors = 0
         self._rx_sub: Any = None
         self._rx_cell: str | None = None
-        self._row_hint = -1
         self._last_presence_t = -1e9
         self._seq = 0
+        self.cpu_share: float | None = None
         self._tx_keys: dict[tuple[str, str], str] = {}
         self._ctl = transport.subscribe(keys.control_key(run_id), capacity=64)
 
@@ -138,7 +144,12 @@ class DeviceRuntime:
         if cell == self._rx_cell:
             return
         old = self._rx_sub
-        key = keys.rx_cell_key(cell) if self.delivery_mode == "cell" else keys.rx_key(cell, self.logic.device_id)
+        if self.delivery_mode != "cell":
+            key = keys.rx_key(cell, self.logic.device_id)
+        elif self.slots > 1:
+            key = keys.rx_slot_key(cell, self.slot)
+        else:
+            key = keys.rx_cell_key(cell)
         self._rx_sub = self.transport.subscribe(key, capacity=4096, timestamped=True)
         self._rx_cell = cell
         if old is not None:
@@ -147,21 +158,20 @@ class DeviceRuntime:
             old.close()
 
     def _drain_sub(self, sub: Any) -> None:
-        """Everything that arrived since the last tick, handed over as one batch (numpy work
-        per tick instead of per delivery)."""
-        batch: list[tuple[Received, int]] = []
+        """Everything that arrived since the last tick, handed over as one table (numpy
+        work per tick instead of per delivery)."""
+        batch: list[tuple[Delivery, int]] = []
         for s in sub.drain():
             try:
-                d = decode_delivery(s.payload)
+                batch.append((decode_delivery(s.payload), s.recv_ns or time.time_ns()))
             except V2PError:
                 self.decode_errors += 1
-                continue
-            got, self._row_hint = for_receiver(d, self.logic.device_id, self._row_hint)
-            if got is not None:
-                self.deliveries += 1
-                batch.append((got, s.recv_ns or time.time_ns()))
-        if batch:
-            self.logic.on_deliveries(batch)
+        if not batch:
+            return
+        got = gather(batch, self.logic.device_id)
+        if got is not None:
+            self.deliveries += got.deliveries
+            self.logic.on_received(got)
 
     def _drain(self) -> None:
         if self._rx_sub is not None:
@@ -171,6 +181,7 @@ class DeviceRuntime:
     def run(self, start_ns: int) -> None:
         self.clock = clock = TickClock(self.period_s, start_ns, self.phase_s)
         self.logic.start_ns = start_ns
+        cpu0, wall0 = time.process_time(), time.monotonic()
         while not self.stop_event.is_set():
             _k, t_s = clock.wait()
             if t_s > self.duration_s:
@@ -178,6 +189,8 @@ class DeviceRuntime:
             self._poll_control()
             self.tick(t_s)
         self._drain()
+        # every thread of the process (zenoh's included), per second of the run
+        self.cpu_share = (time.process_time() - cpu0) / max(time.monotonic() - wall0, 1e-9)
 
     def tick(self, t_s: float, now_ns: int | None = None) -> None:
         """One 100 ms step: what arrived, the logic, what it transmits. ``now_ns`` is the
@@ -191,7 +204,7 @@ class DeviceRuntime:
             now_ns = time.time_ns()  # handed to the radio after the step, not before
         for out in res.outgoing:
             self._seq += 1
-            header = encode_tx_header(TxHeader(now_ns, res.e_m, res.n_m, out.tx_dbm, kind, self._seq))
+            header = encode_tx_header(TxHeader(now_ns, res.e_m, res.n_m, out.tx_dbm, kind, self._seq, self.slot))
             key = self._tx_keys.get((res.cell, out.msg))
             if key is None:
                 key = self._tx_keys[(res.cell, out.msg)] = keys.tx_key(res.cell, out.msg, me)
@@ -199,7 +212,7 @@ class DeviceRuntime:
             self.sent += 1
         if not res.outgoing and t_s - self._last_presence_t >= self.presence_every_s:
             self._last_presence_t = t_s
-            p = Presence(now_ns, res.e_m, res.n_m, kind, False)
+            p = Presence(now_ns, res.e_m, res.n_m, kind, False, self.slot)
             self.transport.publish(keys.presence_key(res.cell, me), encode_presence(p))
         elif res.outgoing:
             self._last_presence_t = t_s
@@ -217,6 +230,7 @@ class DeviceRuntime:
             "delivery_decode_errors": self.decode_errors,
             "ticks": clock.ticks if clock else 0,
             "ticks_missed": clock.missed if clock else 0,
+            "cpu_share": None if self.cpu_share is None else round(self.cpu_share, 5),
         }
         out.update(self.logic.stats())
         return out

@@ -105,8 +105,8 @@ def test_degraded_link_degrades_and_recovers(lab: NetnsLab, tmp_path: Path) -> N
                     got, _ = for_receiver(decode_delivery(s.payload), "ped1")
                     if got is None:
                         continue
-                    for row in got.meta:
-                        if got.senders[int(row["sender"])] == "veh1":
+                    for i, row in enumerate(got.meta):
+                        if got.sender(i) == "veh1":
                             samples.append((s.recv_ns / 1e9 - t_start, (s.recv_ns - int(row["t_tx_ns"])) / 1e6))
                 time.sleep(0.05)
         compose.down(state_path, plots=False, wait_s=15.0)

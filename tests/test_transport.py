@@ -63,7 +63,7 @@ def test_delivery_round_trip_per_receiver_masks() -> None:
     assert got_a.cbp == [(1.2, pytest.approx(0.1))]
     got_b, _ = for_receiver(d, "b")
     assert len(got_b.meta) == 0
-    got_c, row_c = for_receiver(d, "c", row_hint=0)
+    got_c, row_c = for_receiver(d, "c")
     assert row_c == 2 and [got_c.sender(i) for i in range(3)] == ["v1", "p1", "v1"]
     assert for_receiver(d, "zz") == (None, -1)
 

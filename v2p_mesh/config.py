@@ -46,6 +46,11 @@ class ChannelConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     # "cell": one delivery per cell and quantum, a bit mask row per receiver (bounded message
     # rate at hundreds of receivers); "receiver": one delivery per receiver and quantum
     delivery: str = "cell"
+    # "quantum": every receiver gets what it heard every quantum (latency as modelled, up to
+    # one quantum late); "tick": each receiver gets one batch per 100 ms tick, published just
+    # before its tick (what its application would have read by then): a fifth of the
+    # messages at a 20 ms quantum, what hundreds of device processes on a few cores need
+    schedule: str = "quantum"
     cell_precision: int = 6  # geohash characters of the cells in the keys
 
 

@@ -50,6 +50,7 @@ class TxHeader(msgspec.Struct, array_like=True, frozen=True):
     tx_dbm: float
     kind: str  # "vehicle" | "phone"
     seq: int = 0
+    slot: int = -1  # the sender's delivery slot as a receiver (channel.schedule = "tick")
 
 
 class Presence(msgspec.Struct, array_like=True, frozen=True):
@@ -58,6 +59,7 @@ class Presence(msgspec.Struct, array_like=True, frozen=True):
     n_m: float
     kind: str
     transmitting: bool = False
+    slot: int = -1
 
 
 class Delivery(msgspec.Struct, array_like=True):
@@ -141,34 +143,71 @@ def build_delivery(
     return _dl_enc.encode(d)
 
 
+def delivery_slots(cfg: object, period_s: float = 0.1) -> int:
+    """How many delivery slots a tick period has (1 unless ``schedule = "tick"``)."""
+    if getattr(cfg, "schedule", "quantum") != "tick":
+        return 1
+    return max(1, round(period_s * 1e3 / float(getattr(cfg, "quantum_ms"))))
+
+
+# a slot's batch is published at the slot's start; a receiver takes the slot that starts at
+# least this long before its tick (the shaper's step and the router hop fit in it)
+SLOT_MARGIN_S = 0.006
+
+
+def receiver_slot(phase_s: float, slots: int, period_s: float = 0.1) -> int:
+    """The delivery slot of a receiver whose ticks come at ``phase_s`` into each period."""
+    if slots <= 1:
+        return 0
+    width = period_s / slots
+    return int(((phase_s - SLOT_MARGIN_S) % period_s) // width) % slots
+
+
 class Received:
-    """What one receiver got out of one delivery."""
+    """What one receiver got out of one or more deliveries (one tick's worth), as one table.
 
-    __slots__ = ("t_ns", "meta", "frames", "cbp", "_senders_joined", "_senders")
+    ``meta`` holds the FRAME_DTYPE rows of the frames this receiver received; ``part[i]``
+    says which delivery row ``i`` came from (its frame bytes, sender ids and arrival time
+    ``recv_ns[i]`` are that delivery's); ``cbp`` the (interval start s, busy fraction)
+    values for this receiver, in order.
+    """
 
-    def __init__(self, t_ns: int, meta: np.ndarray, senders: str | list[str], frames: bytes,
-                 cbp: list[tuple[float, float]]) -> None:
-        self.t_ns = t_ns
-        self.meta = meta  # FRAME_DTYPE rows of the frames this receiver received
-        self.frames = frames
-        self.cbp = cbp  # (interval start s, busy fraction)
-        self._senders_joined = senders if isinstance(senders, str) else None
-        self._senders = None if isinstance(senders, str) else list(senders)
+    __slots__ = ("meta", "part", "recv_ns", "cbp", "deliveries", "_frames", "_senders_joined", "_senders")
 
-    @property
-    def senders(self) -> list[str]:
-        """Sender ids, indexed by the ``sender`` column (split on first use only)."""
-        if self._senders is None:
-            self._senders = split_ids(self._senders_joined or "\n")
-        return self._senders
+    def __init__(self, meta: np.ndarray, part: np.ndarray, recv_ns: np.ndarray,
+                 frames: list[bytes], senders: list[str], cbp: list[tuple[float, float]]) -> None:
+        self.meta = meta
+        self.part = part
+        self.recv_ns = recv_ns
+        self.cbp = cbp
+        self._frames = frames
+        self._senders_joined = senders
+        self._senders: dict[int, list[str]] = {}
+        self.deliveries = 1  # how many deliveries this receiver was in
+
+    def __len__(self) -> int:
+        return len(self.meta)
 
     def frame(self, i: int) -> bytes:
         row = self.meta[i]
         off = int(row["offset"])
-        return self.frames[off : off + int(row["length"])]
+        return self._frames[int(self.part[i])][off : off + int(row["length"])]
 
     def sender(self, i: int) -> str:
-        return self.senders[int(self.meta[i]["sender"])]
+        p = int(self.part[i])
+        ids = self._senders.get(p)
+        if ids is None:  # split a delivery's sender ids on first use only
+            ids = self._senders[p] = split_ids(self._senders_joined[p])
+        return ids[int(self.meta[i]["sender"])]
+
+    @property
+    def senders(self) -> list[str]:
+        """Sender id of every row."""
+        return [self.sender(i) for i in range(len(self.meta))]
+
+
+_EMPTY_META = np.zeros(0, dtype=FRAME_DTYPE)
+_EMPTY_I64 = np.zeros(0, dtype=np.int64)
 
 
 def decode_delivery(data: bytes) -> Delivery:
@@ -184,26 +223,64 @@ def receiver_row(d: Delivery, device_id: str) -> int:
     return -1 if pos < 0 else d.receivers.count("\n", 0, pos)
 
 
-def for_receiver(d: Delivery, device_id: str, row_hint: int = -1) -> tuple[Received | None, int]:
-    """Extract one receiver's frames; returns (None, -1) when the receiver is not in it.
-    (``row_hint`` is accepted for callers that keep one; the string search is already
-    cheaper than checking it.)"""
+def gather(deliveries: list[tuple[Delivery, int]], device_id: str) -> Received | None:
+    """One receiver's frames out of several deliveries (each with its arrival time, wall
+    ns), merged into one table: a few numpy calls per tick instead of per delivery.
+    None when the receiver is in none of them."""
+    metas: list[bytes] = []
+    bits: list[np.ndarray] = []
+    counts: list[int] = []
+    frames: list[bytes] = []
+    senders: list[str] = []
+    recv: list[int] = []
+    cbp: list[tuple[float, float]] = []
+    found = 0
+    itemsize = FRAME_DTYPE.itemsize
+    for d, recv_ns in deliveries:
+        row = receiver_row(d, device_id)
+        if row < 0:
+            continue
+        found += 1
+        if d.cbp_t_s:
+            n_rows = d.receivers.count("\n") - 1
+            table = np.frombuffer(d.cbp, dtype="<f4").reshape(len(d.cbp_t_s), n_rows)
+            cbp.extend(zip(d.cbp_t_s, table[:, row].tolist(), strict=True))
+        n = len(d.meta) // itemsize
+        if not n:
+            continue
+        width = (n + 7) // 8
+        packed = np.frombuffer(d.mask, dtype=np.uint8, count=width, offset=row * width)
+        bits.append(np.unpackbits(packed, count=n, bitorder="little"))
+        metas.append(d.meta)
+        counts.append(n)
+        frames.append(d.frames)
+        senders.append(d.senders)
+        recv.append(recv_ns)
+    if not found:
+        return None
+    if not metas:
+        got = Received(_EMPTY_META, _EMPTY_I64, _EMPTY_I64, [], [], cbp)
+        got.deliveries = found
+        return got
+    if len(metas) == 1:
+        sel = bits[0].view(bool)
+        mine = np.frombuffer(metas[0], dtype=FRAME_DTYPE)[sel]
+        part = np.zeros(len(mine), dtype=np.int64)
+        recv_ns_rows = np.full(len(mine), recv[0], dtype=np.int64)
+    else:
+        sel = np.concatenate(bits).view(bool)
+        mine = np.frombuffer(b"".join(metas), dtype=FRAME_DTYPE)[sel]
+        part = np.repeat(np.arange(len(metas)), counts)[sel]
+        recv_ns_rows = np.asarray(recv, dtype=np.int64)[part]
+    got = Received(mine, part, recv_ns_rows, frames, senders, cbp)
+    got.deliveries = found
+    return got
+
+
+def for_receiver(d: Delivery, device_id: str) -> tuple[Received | None, int]:
+    """One receiver's frames out of one delivery, and its row; (None, -1) when the
+    receiver is not in it."""
     row = receiver_row(d, device_id)
     if row < 0:
         return None, -1
-    meta = np.frombuffer(d.meta, dtype=FRAME_DTYPE)
-    n = len(meta)
-    if n:
-        width = (n + 7) // 8
-        packed = np.frombuffer(d.mask, dtype=np.uint8, count=width, offset=row * width)
-        bits = np.unpackbits(packed, count=n, bitorder="little").view(bool)
-        mine = meta[bits]
-    else:
-        mine = meta
-    cbp: list[tuple[float, float]] = []
-    if d.cbp_t_s:
-        n_rows = d.receivers.count("\n") - 1
-        table = np.frombuffer(d.cbp, dtype="<f4").reshape(len(d.cbp_t_s), n_rows)
-        col = table[:, row].tolist()
-        cbp = list(zip(d.cbp_t_s, col, strict=True))
-    return Received(d.t_ns, mine, d.senders, d.frames, cbp), row
+    return gather([(d, d.t_ns)], device_id), row

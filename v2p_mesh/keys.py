@@ -126,6 +126,14 @@ def rx_cell_key(cell: str) -> str:
     return f"{PREFIX}/rxcell/{validate_cell(cell)}"
 
 
+def rx_slot_key(cell: str, slot: int) -> str:
+    """``channel.schedule = "tick"``: the batch for the receivers of a cell whose ticks fall
+    in delivery slot ``slot``: ``v2p/rxcell/<cell>/t<slot>``."""
+    if not isinstance(slot, int) or slot < 0:
+        raise ConfigError(f"delivery slot must be an integer >= 0, got {slot!r}")
+    return f"{PREFIX}/rxcell/{validate_cell(cell)}/t{slot}"
+
+
 def presence_key(cell: str, device_id: str) -> str:
     """A receiver's presence in a cell (for receivers that do not transmit)."""
     return f"{PREFIX}/presence/{validate_cell(cell)}/{validate_device_id(device_id)}"

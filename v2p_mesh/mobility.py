@@ -329,6 +329,37 @@ def state_at(spec: DeviceSpec, scenario: Scenario, t_s: float) -> Kinematics:
     return states_at(spec, scenario, np.array([float(t_s)])).at(0)
 
 
+class Track:
+    """``state_at`` for a device that asks on a fixed tick grid (t0 + k * period): the
+    states are computed a chunk of ticks at a time in one vectorised call, so a tick costs a
+    list lookup instead of a dozen numpy calls. Times off the grid (or before t0) are
+    computed one by one, exactly as ``state_at``."""
+
+    def __init__(self, spec: DeviceSpec, scenario: Scenario, period_s: float = 0.1, chunk: int = 100) -> None:
+        self.spec = spec
+        self.scenario = scenario
+        self.period_s = period_s
+        self.chunk = chunk
+        self._t0: float | None = None
+        self._chunk_index = -1
+        self._states: list[Kinematics] = []
+
+    def at(self, t_s: float) -> Kinematics:
+        if self._t0 is None:
+            self._t0 = t_s
+        k = round((t_s - self._t0) / self.period_s)
+        if k < 0 or abs(self._t0 + k * self.period_s - t_s) > 1e-6:
+            return state_at(self.spec, self.scenario, t_s)
+        c, j = divmod(k, self.chunk)
+        if c != self._chunk_index:
+            times = self._t0 + (c * self.chunk + np.arange(self.chunk)) * self.period_s
+            arrays = states_at(self.spec, self.scenario, times)
+            self._states = [arrays.at(i) for i in range(self.chunk)]
+            self._chunk_index = c
+        kin = self._states[j]
+        return kin if kin.t_s == t_s else msgspec.structs.replace(kin, t_s=t_s)
+
+
 def has_gps_fix(spec: DeviceSpec, t_s: float) -> bool:
     """False while the device is indoors (no GPS signal)."""
     if isinstance(spec.indoor, bool):

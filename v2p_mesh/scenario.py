@@ -93,6 +93,7 @@ CONFIG_CHOICES: dict[tuple[str, str], tuple[str, ...]] = {
     ("channel", "model"): ("disc", "log-distance", "three-log-distance", "two-ray"),
     ("channel", "fading"): ("none", "nakagami"),
     ("channel", "delivery"): ("cell", "receiver"),
+    ("channel", "schedule"): ("quantum", "tick"),
     ("congestion", "phone_policy"): ("fixed", "j2945", "etsi-dcc", "paper"),
     ("congestion", "vehicle_policy"): ("fixed", "j2945"),
 }
