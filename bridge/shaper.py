@@ -51,6 +51,7 @@ class FrameRec:
     speed_mps: float
     heading_deg: float
     latency_us: int = 0
+    shift_ns: int = 0  # how much later than it was handed over it went on the air (it came late)
 
 
 @dataclass
@@ -99,7 +100,7 @@ class Shaper:
     """The shaper's logic on a transport; ``step(now_ns)`` does one quantum of work."""
 
     def __init__(self, scenario: Any, transport: Transport, name: str, run_id: str,
-                 cells: set[str] | None = None, hold_ms: float = 3.0) -> None:
+                 cells: set[str] | None = None, hold_ms: float | None = None) -> None:
         from v2p_mesh.air import Air
         from v2p_mesh.channel_metrics import ChannelMetrics
 
@@ -109,7 +110,7 @@ class Shaper:
         self.name = name
         self.run_id = run_id
         self.cells = cells  # None = every cell
-        self.hold_ns = int(hold_ms * 1e6)
+        self.hold_ns = int((self.cfg.hold_ms if hold_ms is None else hold_ms) * 1e6)
         self.quantum_ns = int(self.cfg.quantum_ms * 1e6)
         rng = np.random.default_rng(np.random.SeedSequence([scenario.seed, 0x5A4E, sum(map(ord, name))]))
         self.air = Air(self.cfg, rng)
@@ -249,17 +250,20 @@ class Shaper:
 
     def _place_late(self, txs: list[Any]) -> list[Any]:
         """Frames that reach the shaper after their window was resolved (the machine fell
-        behind) go on the air in the open window, in their order and spread over it as they
-        were spread in time, not stacked on one instant (which would manufacture collisions)."""
+        behind) go on the air from the open window on, shifted later together so that they
+        keep their spacing: squeezing them into one window would manufacture collisions
+        and channel load (and make the next step slower still)."""
         cut = self._last_until_s
         late = [t for t in txs if t.t_ready_s < cut]
         if not late:
             return txs
         self.stats.tx_late += len(late)
-        span = max(late[-1].t_ready_s - late[0].t_ready_s, 1e-9)
-        width = max(self.quantum_ns / 1e9, 1e-3)
-        t0 = late[0].t_ready_s
-        placed = [t._replace(t_ready_s=cut + min(width, (t.t_ready_s - t0) * width / span) * 0.999) for t in late]
+        shift = cut - late[0].t_ready_s + 1e-6
+        placed = [t._replace(t_ready_s=t.t_ready_s + shift) for t in late]
+        for t in late:
+            rec = self._frames.get(t.ref)
+            if rec is not None:
+                rec.shift_ns = int(shift * 1e9)
         return sorted(placed + [t for t in txs if t.t_ready_s >= cut], key=lambda t: t.t_ready_s)
 
     # -- one quantum -------------------------------------------------------------------------
@@ -359,7 +363,7 @@ class Shaper:
                                                strict=True)):
             rec = self._frames[ref]
             rec.latency_us = int(fl * 1e6)
-            t_tx[k] = rec.t_tx_ns
+            t_tx[k] = rec.t_tx_ns + rec.shift_ns
             refcount[ref] = refcount.get(ref, 0) + cnt
         due = np.repeat(t_tx, counts) + (lat * 1e9).astype(np.int64)
         if self.slots <= 1:
@@ -548,8 +552,9 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--name", default="shaper0")
     p.add_argument("--cells", help="comma-separated geohash cells this shaper owns (default: all)")
-    p.add_argument("--hold-ms", type=float, default=3.0,
-                   help="how long a transmission window stays open for late arrivals (ms)")
+    p.add_argument("--hold-ms", type=float, default=None,
+                   help="how long a transmission window stays open for late arrivals (ms; default: "
+                        "the scenario's channel.hold_ms)")
     p.add_argument("--max-run-s", type=float, default=None,
                    help="stop by itself this long after tick 0 (default: scenario duration + 10 s)")
     return p.parse_args(list(argv))

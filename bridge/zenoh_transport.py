@@ -238,3 +238,10 @@ class ZenohTransport:
 def use_small_runtime() -> None:
     """Ask zenoh (not yet imported) for the folded thread layout, unless the user set one."""
     os.environ.setdefault("ZENOH_RUNTIME", SMALL_RUNTIME)
+
+
+def service_env() -> dict[str, str | None]:
+    """Environment changes for the router and the shaper: they carry every device's
+    traffic, so they keep zenoh's full runtime (the folded one is for the hundreds of
+    device processes), unless the user chose a runtime layout."""
+    return {"ZENOH_RUNTIME": None} if os.environ.get("ZENOH_RUNTIME") == SMALL_RUNTIME else {}

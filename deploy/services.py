@@ -27,14 +27,18 @@ def free_port(host: str = "127.0.0.1") -> int:
 class Service:
     """A child process running ``v2p <args>``; context manager, idempotent ``stop()``."""
 
-    def __init__(self, name: str, args: Sequence[str], log_path: Path, env: dict[str, str] | None = None,
+    def __init__(self, name: str, args: Sequence[str], log_path: Path, env: dict[str, str | None] | None = None,
                  prefix: Sequence[str] = ()) -> None:
         self.name = name
         self.log_path = log_path
         log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(log_path, "ab", buffering=0)
         full_env = dict(os.environ)
-        full_env.update(env or {})
+        for k, v in (env or {}).items():  # None removes a variable
+            if v is None:
+                full_env.pop(k, None)
+            else:
+                full_env[k] = v
         full_env.setdefault("PYTHONUNBUFFERED", "1")
         cmd = [*prefix, sys.executable, "-m", "v2p_mesh.cli", *args]
         self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -94,7 +98,9 @@ def start_router(log_dir: Path, host: str = "127.0.0.1", port: int | None = None
     args = ["router", "--listen", endpoint]
     for ep in connect:
         args += ["--connect", ep]
-    svc = Service(name, args, log_dir / f"{name}.log")
+    from bridge.zenoh_transport import service_env
+
+    svc = Service(name, args, log_dir / f"{name}.log", env=service_env())
     try:
         svc.wait_ready(timeout_s)
     except BaseException:

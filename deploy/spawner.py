@@ -112,7 +112,7 @@ def format_warning(ev: dict[str, Any]) -> str:
 
 
 def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
-    from bridge.zenoh_transport import ZenohTransport, use_small_runtime
+    from bridge.zenoh_transport import ZenohTransport, service_env, use_small_runtime
     from deploy.report import build_report, write_report
     from devices.main import DeviceArgs, device_entry
     from devices.runtime import ControlMsg, encode_control, pss_mb
@@ -175,7 +175,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
                 sargs += ["--router", ep]
             if cells is not None:
                 sargs += ["--cells", ",".join(cells)]
-            svc = Service(name, sargs, out / "logs" / f"{name}.log")
+            svc = Service(name, sargs, out / "logs" / f"{name}.log", env=service_env())
             services.append(svc)
         for svc in services:
             if svc.name.startswith("shaper"):

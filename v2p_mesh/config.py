@@ -43,6 +43,9 @@ class ChannelConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     base_latency_ms: float = 0.0
     jitter_ms: float = 0.0
     quantum_ms: float = 5.0  # shaper delivery batching quantum
+    # how long the shaper keeps a window open for transmissions still on their way to it: a
+    # saturated machine delays them, and a frame that misses its window is shifted later
+    hold_ms: float = 3.0
     # "cell": one delivery per cell and quantum, a bit mask row per receiver (bounded message
     # rate at hundreds of receivers); "receiver": one delivery per receiver and quantum
     delivery: str = "cell"
