@@ -39,6 +39,10 @@ from v2p_mesh.errors import V2PError
 from v2p_mesh.transport import Sample, Transport
 
 
+import os
+_RECORD = [] if os.environ.get("V2P_SHAPER_RECORD") else None
+
+
 @dataclass
 class FrameRec:
     sender_id: str
@@ -66,6 +70,7 @@ class ShaperStats:
     max_payload_bytes: int = 0
     catch_up_windows: int = 0  # extra quanta settled in one step because the shaper fell behind
     busy_s: float = 0.0
+    busy_cpu_s: float = 0.0  # of busy_s, on a CPU (the rest: waiting for one)
     publish_s: float = 0.0  # of busy_s: handing deliveries to the transport
     drain_s: float = 0.0  # of busy_s: taking transmissions off the transport
     loops: int = 0
@@ -274,9 +279,12 @@ class Shaper:
                 sub.drain()  # nothing is on the air before tick 0
             return
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         samples: list[Sample] = []
         for sub in self._subs:
             samples.extend(sub.drain())
+        if _RECORD is not None:
+            _RECORD.append((now_ns, samples))
         self.stats.drain_s += time.perf_counter() - t0
 
         txs = self._ingest(samples)
@@ -303,6 +311,7 @@ class Shaper:
             self.stats.catch_up_windows += 1
         self._flush(now_ns)
         self.stats.busy_s += time.perf_counter() - t0
+        self.stats.busy_cpu_s += time.thread_time() - c0
         self.stats.loops += 1
 
     def _owned_mask(self, n: int) -> np.ndarray | None:
@@ -531,6 +540,7 @@ class Shaper:
             "frames_delivered": self.stats.frames_delivered,
             "presence": self.stats.presence,
             "busy_s": round(self.stats.busy_s, 3),
+            "busy_cpu_s": round(self.stats.busy_cpu_s, 3),
             "publish_s": round(self.stats.publish_s, 3),
             "drain_s": round(self.stats.drain_s, 3),
             "catch_up_windows": self.stats.catch_up_windows,
@@ -555,13 +565,15 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--hold-ms", type=float, default=None,
                    help="how long a transmission window stays open for late arrivals (ms; default: "
                         "the scenario's channel.hold_ms)")
+    p.add_argument("--priority", choices=("realtime", "normal"), default="realtime",
+                   help="run ahead of the device processes (SCHED_RR where permitted; default realtime)")
     p.add_argument("--max-run-s", type=float, default=None,
                    help="stop by itself this long after tick 0 (default: scenario duration + 10 s)")
     return p.parse_args(list(argv))
 
 
 def main(argv: Sequence[str]) -> int:
-    from bridge.zenoh_transport import ZenohTransport
+    from bridge.zenoh_transport import ZenohTransport, raise_priority
     from v2p_mesh.geohash import is_valid
     from v2p_mesh.scenario import load_resolved
 
@@ -578,6 +590,7 @@ def main(argv: Sequence[str]) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     max_run_s = args.max_run_s if args.max_run_s is not None else scenario.duration_s + 10.0
+    print(raise_priority(args.priority), flush=True)
     with ZenohTransport(args.router, what=f"shaper {args.name}") as transport:
         shaper = Shaper(scenario, transport, args.name, args.run_id, cells, args.hold_ms)
         print(f"ready shaper {args.name} cells={args.cells or 'all'}", flush=True)
@@ -600,5 +613,9 @@ def main(argv: Sequence[str]) -> int:
             if shaper.start_ns is not None and time.time_ns() > shaper.start_ns + int(max_run_s * 1e9):
                 break
         summary = shaper.finish(Path(args.out))
+        if _RECORD is not None:
+            import pickle
+            with open(os.environ["V2P_SHAPER_RECORD"], "wb") as f:
+                pickle.dump({"start_ns": shaper.start_ns, "steps": _RECORD}, f)
         print(f"shaper {args.name} done: {json.dumps(summary)}", flush=True)
     return 0

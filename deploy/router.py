@@ -13,7 +13,7 @@ import sys
 import threading
 from collections.abc import Sequence
 
-from bridge.zenoh_transport import open_session, router_config
+from bridge.zenoh_transport import open_session, raise_priority, router_config
 from v2p_mesh.errors import ConfigError
 
 
@@ -26,6 +26,8 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--config", metavar="FILE", help="a zenoh JSON5 config file (the scale settings are applied on top)")
     p.add_argument("--max-sessions", type=int, default=4000)
     p.add_argument("--accept-pending", type=int, default=4000)
+    p.add_argument("--priority", choices=("realtime", "normal"), default="realtime",
+                   help="run ahead of the device processes (SCHED_RR where permitted; default realtime)")
     return p.parse_args(list(argv))
 
 
@@ -44,6 +46,7 @@ def main(argv: Sequence[str]) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    print(raise_priority(args.priority), flush=True)
     session = open_session(conf, f"router: cannot listen on {', '.join(listen)}")
     try:
         for ep in listen:

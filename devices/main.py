@@ -47,6 +47,8 @@ def run_device(args: DeviceArgs) -> int:
 
     if args.nice:
         os.nice(args.nice)
+    if os.environ.get("V2P_DEVICE_SCHED") == "idle":
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     scenario = load_resolved(Path(args.scenario_json))
     index, spec = scenario.find_device(args.device_id)
     codec = None
