@@ -32,15 +32,11 @@ from v2p_mesh.delivery import (
     KIND_CODES,
     build_delivery,
     decode_presence,
-    delivery_slots,
     decode_tx_header,
+    delivery_slots,
 )
 from v2p_mesh.errors import V2PError
 from v2p_mesh.transport import Sample, Transport
-
-
-import os
-_RECORD = [] if os.environ.get("V2P_SHAPER_RECORD") else None
 
 
 @dataclass
@@ -283,8 +279,6 @@ class Shaper:
         samples: list[Sample] = []
         for sub in self._subs:
             samples.extend(sub.drain())
-        if _RECORD is not None:
-            _RECORD.append((now_ns, samples))
         self.stats.drain_s += time.perf_counter() - t0
 
         txs = self._ingest(samples)
@@ -473,6 +467,13 @@ class Shaper:
         rows = [self._ids[i] for i in row_idx]
         uniq_list, col = _runs(refs)
         recs = [self._frames[ref] for ref in uniq_list]
+        # vehicles' frames (and so their sender ids) first: a phone looks up only those
+        order = sorted(range(len(recs)), key=lambda j: recs[j].kind)
+        if order != list(range(len(recs))):
+            recs = [recs[j] for j in order]
+            inv = np.empty(len(order), dtype=np.int64)
+            inv[np.asarray(order, dtype=np.int64)] = np.arange(len(order))
+            col = inv[col]
         senders: list[str] = []
         sender_idx: dict[str, int] = {}
         sidx = []
@@ -613,9 +614,5 @@ def main(argv: Sequence[str]) -> int:
             if shaper.start_ns is not None and time.time_ns() > shaper.start_ns + int(max_run_s * 1e9):
                 break
         summary = shaper.finish(Path(args.out))
-        if _RECORD is not None:
-            import pickle
-            with open(os.environ["V2P_SHAPER_RECORD"], "wb") as f:
-                pickle.dump({"start_ns": shaper.start_ns, "steps": _RECORD}, f)
         print(f"shaper {args.name} done: {json.dumps(summary)}", flush=True)
     return 0

@@ -26,6 +26,7 @@ from devices.runtime import Outgoing, StepResult
 from v2p_mesh import geohash
 from v2p_mesh.delivery import Received
 from v2p_mesh.errors import CodecError
+from v2p_mesh.geodesy import WGS84_A, WGS84_E2
 from v2p_mesh.histogram import Histogram
 from v2p_mesh.j2735 import (
     AccelerationSet4Way,
@@ -192,16 +193,24 @@ class _DeviceLogic:
 
     # -- own state -----------------------------------------------------------------------------
     def _sense(self, t_s: float) -> tuple[Kinematics, Any, float, float, bool]:
-        kin = self.track.at(t_s)
+        kin, lat_true, lon_true = self.track.at_geodetic(t_s)
         reading = sensor_reading(kin, self.imu_rng, self.sensor_kind, scale=self.spec.sensor_noise)
         fix = has_gps_fix(self.spec, t_s)
         if fix:
             de, dn = self.gps.sample(t_s)
-            lat, lon, _h = self.frame.to_geodetic(kin.e_m + de, kin.n_m + dn, 0.0)
-            self._last_reported = (float(lat), float(lon))
+            if de or dn:
+                # a GPS error of metres, from the true position with the local radii of
+                # curvature (within a millimetre of the full ENU -> ECEF -> WGS84 chain)
+                la = math.radians(lat_true)
+                s2 = math.sin(la) ** 2
+                w = math.sqrt(1.0 - WGS84_E2 * s2)
+                m_rad = WGS84_A * (1.0 - WGS84_E2) / (w * w * w)
+                n_rad = WGS84_A / w
+                lat_true += math.degrees(dn / m_rad)
+                lon_true += math.degrees(de / (n_rad * math.cos(la)))
+            self._last_reported = (lat_true, lon_true)
         elif self._last_reported is None:
-            lat, lon, _h = self.frame.to_geodetic(kin.e_m, kin.n_m, 0.0)
-            self._last_reported = (float(lat), float(lon))
+            self._last_reported = (lat_true, lon_true)
         lat, lon = self._last_reported
         return kin, reading, lat, lon, fix
 

@@ -27,7 +27,7 @@ class DeviceArgs(msgspec.Struct, frozen=True):
     start_timeout_s: float = 120.0
     # the router and the shaper are the mesh and the air every device depends on: when the
     # machine is saturated they get the CPU first, and devices show it as tick misses
-    nice: int = int(os.environ.get("V2P_DEVICE_NICE", "5"))
+    nice: int = 5
     asn_files: tuple[str, ...] = ()  # the user's own licensed J2735 ASN.1 files (default: built-in)
 
 
@@ -47,8 +47,6 @@ def run_device(args: DeviceArgs) -> int:
 
     if args.nice:
         os.nice(args.nice)
-    if os.environ.get("V2P_DEVICE_SCHED") == "idle":
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     scenario = load_resolved(Path(args.scenario_json))
     index, spec = scenario.find_device(args.device_id)
     codec = None

@@ -150,7 +150,10 @@ class DeviceRuntime:
             key = keys.rx_slot_key(cell, self.slot)
         else:
             key = keys.rx_cell_key(cell)
-        self._rx_sub = self.transport.subscribe(key, capacity=4096, timestamped=True)
+        # per quantum: stamp each batch when it arrives (latency as the radio delivered it);
+        # per tick: the batch is for this tick, so it waits in zenoh's queue with no Python
+        # callback (one wake less per tick) and its latency is the age at the tick
+        self._rx_sub = self.transport.subscribe(key, capacity=4096, timestamped=self.slots <= 1)
         self._rx_cell = cell
         if old is not None:
             # keep the old one until the new one exists so a cell change loses nothing

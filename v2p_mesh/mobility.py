@@ -343,21 +343,31 @@ class Track:
         self._t0: float | None = None
         self._chunk_index = -1
         self._states: list[Kinematics] = []
+        self._geo: list[tuple[float, float]] = []
 
     def at(self, t_s: float) -> Kinematics:
+        return self.at_geodetic(t_s)[0]
+
+    def at_geodetic(self, t_s: float) -> tuple[Kinematics, float, float]:
+        """The state and its true WGS84 (lat, lon) (the scenario frame at height 0)."""
         if self._t0 is None:
             self._t0 = t_s
         k = round((t_s - self._t0) / self.period_s)
         if k < 0 or abs(self._t0 + k * self.period_s - t_s) > 1e-6:
-            return state_at(self.spec, self.scenario, t_s)
+            kin = state_at(self.spec, self.scenario, t_s)
+            lat, lon, _h = self.scenario.local_frame().to_geodetic(kin.e_m, kin.n_m, 0.0)
+            return kin, float(lat), float(lon)
         c, j = divmod(k, self.chunk)
         if c != self._chunk_index:
             times = self._t0 + (c * self.chunk + np.arange(self.chunk)) * self.period_s
             arrays = states_at(self.spec, self.scenario, times)
             self._states = [arrays.at(i) for i in range(self.chunk)]
+            lat, lon, _h = self.scenario.local_frame().to_geodetic(arrays.e_m, arrays.n_m, 0.0)
+            self._geo = list(zip(np.asarray(lat).tolist(), np.asarray(lon).tolist(), strict=True))
             self._chunk_index = c
         kin = self._states[j]
-        return kin if kin.t_s == t_s else msgspec.structs.replace(kin, t_s=t_s)
+        lat, lon = self._geo[j]
+        return (kin if kin.t_s == t_s else msgspec.structs.replace(kin, t_s=t_s)), lat, lon
 
 
 def has_gps_fix(spec: DeviceSpec, t_s: float) -> bool:
