@@ -261,7 +261,10 @@ class _DeviceLogic:
         self.frames_received[BSM_ID] += n_bsm
         self.frames_received[PSM_ID] += n - n_bsm
         self._heard(got)
-        for i in np.flatnonzero(self._wanted(meta, is_bsm)).tolist():
+        self._decode_rows(got, np.flatnonzero(self._wanted(meta, is_bsm)).tolist())
+
+    def _decode_rows(self, got: Received, rows: list[int]) -> None:
+        for i in rows:
             self._decode(got, i)
 
     def _flush_latency(self) -> None:
@@ -276,10 +279,11 @@ class _DeviceLogic:
     def _wanted(self, meta: np.ndarray, is_bsm: np.ndarray) -> np.ndarray:
         return is_bsm
 
-    def _decode(self, got: Received, i: int) -> None:
+    def _decode(self, got: Received, i: int, sender: str | None = None) -> None:
         """A BSM: its core data, read at fixed offsets (no module here needs another
         vehicle's path history); a PSM: a full decode (see ``_psm``)."""
-        sender = got.sender(i)
+        if sender is None:
+            sender = got.sender(i)
         row = got.meta[i]
         t_s = (int(row["t_tx_ns"]) - self.start_ns) / 1e9
         try:
@@ -358,10 +362,27 @@ class VehicleLogic(_DeviceLogic):
         self.full_decode_every_s = 1.0
         self._full: dict[str, Observation] = {}
         self._own_pos = (scenario.origin.lat_deg, scenario.origin.lon_deg)
+        self.skipped_stale = 0  # PSMs passed over because a newer one of the sender came in the same tick
 
     def _wanted(self, meta: np.ndarray, is_bsm: np.ndarray) -> np.ndarray:
         # every BSM; PSMs of VRUs close enough for the zones to reach (by the position in the frame)
         return is_bsm | self._near(meta, self._own_pos[0], self._own_pos[1], self.relevance_m)
+
+    def _decode_rows(self, got: Received, rows: list[int]) -> None:
+        """The newest frame of each sender only: a tick that comes late (a saturated
+        machine) then costs what an on-time one does, instead of growing with the backlog."""
+        if len(rows) > 1:
+            t_tx = got.meta["t_tx_ns"]
+            newest: dict[str, int] = {}
+            for i in sorted(rows, key=lambda r: int(t_tx[r])):
+                newest[got.sender(i)] = i
+            if len(newest) < len(rows):
+                self.skipped_stale += len(rows) - len(newest)
+                for sender, i in newest.items():
+                    self._decode(got, i, sender)
+                return
+        for i in rows:
+            self._decode(got, i)
 
     def _observe(self, obs: Observation, t_s: float) -> None:
         if obs.kind == "vru":
@@ -436,6 +457,7 @@ class VehicleLogic(_DeviceLogic):
     def stats(self) -> dict[str, Any]:
         out = super().stats()
         out["trace"] = [msgspec.to_builtins(r) for r in self.safety.trace]
+        out["psm_skipped_stale"] = self.skipped_stale
         out["vru_types"] = {k: self.safety.vru_type(k) for k in list(self.safety_targets())}
         return out
 

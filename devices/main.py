@@ -17,6 +17,9 @@ import msgspec
 
 from v2p_mesh.errors import V2PError
 
+VEHICLE_RT_PRIORITY = 5  # the router and the shaper run at 10
+PHONE_NICE = 5
+
 
 class DeviceArgs(msgspec.Struct, frozen=True):
     scenario_json: str
@@ -25,9 +28,10 @@ class DeviceArgs(msgspec.Struct, frozen=True):
     run_id: str
     out_dir: str
     start_timeout_s: float = 120.0
-    # the router and the shaper are the mesh and the air every device depends on: when the
-    # machine is saturated they get the CPU first, and devices show it as tick misses
-    nice: int = 5
+    # the router and the shaper (the mesh and the air every device depends on) run ahead of
+    # all devices; of the devices, vehicles (a WSU is a computer of its own, and its tick
+    # tracks hundreds of VRUs) run ahead of phones, whose ticks are short. None = that default.
+    nice: int | None = None
     asn_files: tuple[str, ...] = ()  # the user's own licensed J2735 ASN.1 files (default: built-in)
 
 
@@ -45,10 +49,20 @@ def run_device(args: DeviceArgs) -> int:
     from v2p_mesh.delivery import delivery_slots
     from v2p_mesh.scenario import load_resolved
 
-    if args.nice:
-        os.nice(args.nice)
     scenario = load_resolved(Path(args.scenario_json))
     index, spec = scenario.find_device(args.device_id)
+    if args.nice is not None:
+        if args.nice:
+            os.nice(args.nice)
+    elif spec.kind == "vehicle":
+        from bridge.zenoh_transport import raise_priority
+
+        # real time below the router and the shaper where permitted: a vehicle's tick
+        # takes milliseconds, and in a crowd of short phone ticks fair sharing would
+        # stretch it past its deadline (and then the next tick has more to do)
+        raise_priority("realtime", VEHICLE_RT_PRIORITY)
+    else:
+        os.nice(PHONE_NICE)
     codec = None
     if args.asn_files:
         from v2p_mesh.j2735 import J2735Codec
