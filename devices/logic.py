@@ -68,6 +68,7 @@ VRU_TYPE = {"aPEDESTRIAN": "pedestrian", "aPEDALCYCLIST": "pedal-cyclist",
 ALL_WHEELS = ("leftFront", "leftRear", "rightFront", "rightRear")
 M_PER_DEG_LAT = 111_320.0
 TRACE_LIMIT = 5000
+VRU_VIEW_EVERY_S = 0.5  # how often a phone rebuilds the heard-VRU view its policy uses
 
 
 def temp_id_of(device_id: str) -> str:
@@ -372,10 +373,12 @@ class VehicleLogic(_DeviceLogic):
         """The newest frame of each sender only: a tick that comes late (a saturated
         machine) then costs what an on-time one does, instead of growing with the backlog."""
         if len(rows) > 1:
-            t_tx = got.meta["t_tx_ns"]
+            t_tx = got.meta["t_tx_ns"][np.asarray(rows, dtype=np.int64)]
+            order = np.argsort(t_tx, kind="stable").tolist()
+            names = got.sender_names(rows)
             newest: dict[str, int] = {}
-            for i in sorted(rows, key=lambda r: int(t_tx[r])):
-                newest[got.sender(i)] = i
+            for j in order:
+                newest[names[j]] = rows[j]
             if len(newest) < len(rows):
                 self.skipped_stale += len(rows) - len(newest)
                 for sender, i in newest.items():
@@ -491,6 +494,7 @@ class PhoneLogic(_DeviceLogic):
         self._gps_ready = True
         self._vru_rows: dict[str, tuple[float, float, float, float, float]] = {}  # sender -> lat, lon, speed, heading, t
         self._last_decision_rate = 10.0
+        self._vrus_view: tuple[float, tuple[Observation, ...]] | None = None
         self.psm_sent = 0
         self.alerts = 0
         self.context_ticks: dict[str, int] = {}
@@ -515,12 +519,11 @@ class PhoneLogic(_DeviceLogic):
         idx = np.flatnonzero(wanted)
         if not len(idx):
             return
-        rows = m[idx]
+        rows = m.take(idx)
         t_rx = ((got.recv_ns[idx] - self.start_ns) / 1e9).tolist()
-        for i, lat, lon, speed, heading, t in zip(idx.tolist(), rows["lat_deg"].tolist(), rows["lon_deg"].tolist(),
-                                                  rows["speed_mps"].tolist(), rows["heading_deg"].tolist(), t_rx,
-                                                  strict=True):
-            self._vru_rows[got.sender(i)] = (lat, lon, speed, heading, t)
+        self._vru_rows.update(zip(got.sender_names(idx.tolist()),
+                                  zip(rows["lat_deg"].tolist(), rows["lon_deg"].tolist(), rows["speed_mps"].tolist(),
+                                      rows["heading_deg"].tolist(), t_rx, strict=True), strict=True))
 
     def _observe(self, obs: Observation, t_s: float) -> None:
         if obs.kind == "vehicle":
@@ -564,7 +567,13 @@ class PhoneLogic(_DeviceLogic):
             self._gps_ready = state.gps_ready
             if ctx.idle:
                 self.context_ticks[ctx.reason] = self.context_ticks.get(ctx.reason, 0) + 1
-        vrus = self._heard_vrus(lat, lon, t_s) if self.policy_name in ("paper", "j2945") else ()
+        vrus: tuple[Observation, ...] = ()
+        if self.policy_name in ("paper", "j2945"):
+            # the heard-VRU view is rebuilt twice a second (a walker moves under a metre in
+            # between), not every tick: it is the dearest part of a crowd's tick
+            if self._vrus_view is None or t_s - self._vrus_view[0] >= VRU_VIEW_EVERY_S - 1e-9:
+                self._vrus_view = (t_s, self._heard_vrus(lat, lon, t_s))
+            vrus = self._vrus_view[1]
         decision = self.policy.step(t_s, PolicyInputs(own=own, own_kind=self.own_kind, vehicles=vehicles, vrus=vrus,
                                                       cbp=self.cbp_latest, context=ctx, last_tx_s=self.last_tx_s))
         if math.isfinite(decision.interval_s) and decision.interval_s > 0:

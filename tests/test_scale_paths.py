@@ -227,3 +227,27 @@ def test_gps_error_from_local_radii_matches_the_full_chain() -> None:
         lon_l = lon + math.degrees(de / (WGS84_A / w * math.cos(la)))
         err = math.hypot((lat_l - lat2) * 111_320, (lon_l - lon2) * 111_320 * math.cos(la))
         assert err < 1e-3
+
+
+def test_a_vehicle_takes_only_each_vrus_newest_psm_of_a_tick() -> None:
+    from devices.logic import make_logic
+
+    sc = load_scenario("outdoor-straight")
+    index, spec = next((i, d) for i, d in enumerate(sc.devices) if d.kind == "vehicle")
+    veh = make_logic(sc, spec, index)
+    veh.start_ns = 0
+    lat, lon, _ = sc.local_frame().to_geodetic(0.0, 0.0, 0.0)
+    veh._own_pos = (float(lat), float(lon))
+    frames = [_psm_frame(float(lat), float(lon) + 1e-5 * k) for k in range(3)]
+    meta = np.zeros(3, dtype=FRAME_DTYPE)
+    off = 0
+    for k, f in enumerate(frames):  # sender 0 twice (at 0.2 s and 0.1 s), sender 1 once
+        meta[k] = ((0, 0, 1)[k], 1, 32, (200, 100, 150)[k] * 1_000_000, 300, lat, lon + 1e-5 * k, 1.0, 90.0, off, len(f))
+        off += len(f)
+    blob = build_delivery("sh", 1, [spec.id], ["p1", "p2"], meta, b"".join(frames), np.ones((1, 3), dtype=bool))
+    got = gather([(decode_delivery(blob), 300_000_000)], spec.id)
+    assert got is not None
+    veh.on_received(got)
+    assert veh.skipped_stale == 1
+    assert veh.neighbours["p1"].t_s == pytest.approx(0.2)  # the newest, not the last in the batch
+    assert veh.neighbours["p2"].t_s == pytest.approx(0.15)

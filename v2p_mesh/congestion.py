@@ -406,6 +406,8 @@ class J2945Policy:
         self.rng = rng
         self.cbp_smoothed = 0.0
         self.density = 0.0
+        self._vrus_seen: object = None
+        self._vrus_near: set[str] = set()
         self.radiated_dbm: float | None = None
         self.channel_quality = 0.0  # mean PER of remotes within 100 m, capped (reported only)
         self.tracking_error_m = 0.0
@@ -425,16 +427,16 @@ class J2945Policy:
         p = self.params.j2945
         if inputs.cbp is not None:
             self.cbp_smoothed = p.cbp_weight * inputs.cbp + (1.0 - p.cbp_weight) * self.cbp_smoothed
-        remotes: list[Observation] = list(inputs.vehicles)
-        if p.count_vrus_in_density:
-            remotes += inputs.vrus
         near_ids: set[str] = set()
-        if inputs.own is not None and remotes:
-            pos, _ = relative_kinematics(inputs.own, remotes, inputs.own.t_s)
-            dist = np.hypot(pos[:, 0], pos[:, 1])
-            near_ids = {
-                remotes[int(i)].device_id for i in np.flatnonzero(dist <= p.density_range_m)
-            }
+        if inputs.own is not None:
+            near_ids = self._near(inputs.own, inputs.vehicles, p.density_range_m)
+            if p.count_vrus_in_density:
+                # the same heard-VRU view as last tick (callers refresh it a few times a
+                # second): the same VRUs are near, no need to place them again
+                if inputs.vrus is not self._vrus_seen:
+                    self._vrus_seen = inputs.vrus
+                    self._vrus_near = self._near(inputs.own, inputs.vrus, p.density_range_m)
+                near_ids |= self._vrus_near
             near_ids.discard(inputs.own.device_id)
         self.density = p.density_weight * len(near_ids) + (1.0 - p.density_weight) * self.density
         if inputs.per_by_remote and near_ids:
@@ -446,6 +448,14 @@ class J2945Policy:
             self.radiated_dbm = max_dbm
         target = j2945_target_power_dbm(self.cbp_smoothed, max_dbm, p)
         self.radiated_dbm += p.rp_gain * (target - self.radiated_dbm)
+
+    @staticmethod
+    def _near(own: Observation, remotes: Sequence[Observation], range_m: float) -> set[str]:
+        if not remotes:
+            return set()
+        pos, _ = relative_kinematics(own, remotes, own.t_s)
+        dist = np.hypot(pos[:, 0], pos[:, 1])
+        return {remotes[int(i)].device_id for i in np.flatnonzero(dist <= range_m)}
 
     def _tracking_error(self, now_s: float, own: Observation) -> float:
         if self._last_sent is None:

@@ -47,6 +47,22 @@ def relative_kinematics(
     """
     if len(others) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2))
+    if len(others) <= 8:  # a handful of devices (vehicles, a policy's last message): scalar maths
+        ov1 = _velocity(origin)
+        dt1 = t_s - origin.t_s
+        ove, ovn = float(ov1[0]), float(ov1[1])
+        prow, vrow = [], []
+        for o in others:
+            e, n, _u = geodetic_to_enu(o.lat_deg, o.lon_deg, 0.0, origin.lat_deg, origin.lon_deg, 0.0)
+            if o.heading_deg is None:
+                ve = vn = 0.0
+            else:
+                h1 = math.radians(o.heading_deg)
+                ve, vn = math.sin(h1) * o.speed_mps, math.cos(h1) * o.speed_mps
+            age1 = t_s - o.t_s
+            prow.append((e + ve * age1 - ove * dt1, n + vn * age1 - ovn * dt1))  # type: ignore[operator]
+            vrow.append((ve - ove, vn - ovn))
+        return np.array(prow, dtype=float), np.array(vrow, dtype=float)
     nan = math.nan
     rows = np.array(
         [

@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import msgspec
@@ -209,10 +210,24 @@ class Received:
             ids = self._senders[p] = split_ids(joined)  # split on first use only
         return ids[k]
 
+    def sender_names(self, rows: Sequence[int]) -> list[str]:
+        """Sender ids of these rows (each delivery's ids split once)."""
+        if not len(rows):
+            return []
+        parts = self.part[np.asarray(rows, dtype=np.int64)].tolist()
+        idx = self.meta["sender"][np.asarray(rows, dtype=np.int64)].tolist()
+        out = []
+        for p, k in zip(parts, idx, strict=True):
+            ids = self._senders.get(p)
+            if ids is None:
+                ids = self._senders[p] = split_ids(self._senders_joined[p])
+            out.append(ids[k])
+        return out
+
     @property
     def senders(self) -> list[str]:
         """Sender id of every row."""
-        return [self.sender(i) for i in range(len(self.meta))]
+        return self.sender_names(range(len(self.meta)))
 
 
 _EMPTY_META = np.zeros(0, dtype=FRAME_DTYPE)
