@@ -162,3 +162,25 @@ def test_heading_keeper_holds_last_reliable() -> None:
     assert hk.update(obs_at("ped", 0, 0, 0.1, speed_mps=1.5, heading_deg=45.0)) == 45.0
     assert hk.update(obs_at("ped", 0, 0, 0.2, speed_mps=0.1, heading_deg=200.0)) == 45.0
     assert hk.update(obs_at("ped", 0, 0, 0.3, speed_mps=0.1)) == 45.0
+
+
+def test_a_vru_turn_rate_comes_from_its_track_not_its_swaying_gyro() -> None:
+    # a walker going straight east at 1.4 m/s whose phone gyro reads a 6 deg/s sway
+    tr = Tracker(CFG, "walker")
+    for k in range(20):
+        t = 0.1 * k
+        e = 1.4 * t
+        lat, lon, _ = FRAME.to_geodetic(e, 0.0, 0.0)
+        tr.update(Observation(device_id="walker", kind="vru", t_s=t, lat_deg=float(lat), lon_deg=float(lon),
+                              speed_mps=1.4, heading_deg=90.0, yaw_rate_dps=6.0 * (-1) ** k))
+    off = tr.offsets(1.9, horizon_s=3.0)
+    assert abs(off.dn_pred) < 1e-6  # straight on, not bent by the sway
+    # a cyclist really turning left (heading falls 9 deg/s) keeps its arc
+    tr = Tracker(CFG, "cyc")
+    for k in range(20):
+        t = 0.1 * k
+        lat, lon, _ = FRAME.to_geodetic(5.0 * t, 0.0, 0.0)
+        tr.update(Observation(device_id="cyc", kind="vru", t_s=t, lat_deg=float(lat), lon_deg=float(lon),
+                              speed_mps=5.0, heading_deg=90.0 - 9.0 * t))
+    off = tr.offsets(1.9, horizon_s=3.0)
+    assert off.dn_pred > 1.0  # turning left (north) from an eastward heading

@@ -33,6 +33,7 @@ VELOCITY_WINDOW_S = 1.0  # positions used to estimate a velocity when no heading
 MIN_VELOCITY_SPAN_S = 0.2
 SMOOTH_WINDOW_S = 3.0  # averaging window for a stationary target's position
 MIN_YAW_RATE_RPS = 1e-3
+TURN_WINDOW_S = 1.0  # a VRU's turn rate: its heading change over about this long
 
 
 class Prediction(msgspec.Struct, frozen=True):
@@ -164,10 +165,32 @@ class Tracker:
     def _yaw_rate_rps(self, speed: float) -> float:
         obs = self.latest
         assert obs is not None
+        if obs.kind == "vru":
+            return self._track_turn_rate_rps()
         if abs(obs.yaw_rate_dps) > 0.0:
             return math.radians(obs.yaw_rate_dps)
         if obs.path_radius_m:
             return speed / obs.path_radius_m
+        return 0.0
+
+    def _track_turn_rate_rps(self) -> float:
+        """A VRU's turn rate from how its reported heading changed over the last second.
+
+        Not its gyro: a phone swaying in a hand reads several deg/s while its user walks
+        straight, and taken as a turn over the 3 s horizon that bends a sidewalk walker's
+        predicted path a metre or more into the lane (false imminent warnings)."""
+        obs = self.latest
+        assert obs is not None
+        if obs.heading_deg is None:
+            return 0.0
+        for old in reversed(self.observations):  # newest first: about ten steps back
+            dt = obs.t_s - old.t_s
+            if dt < TURN_WINDOW_S - 1e-9:
+                continue
+            if dt > 2 * TURN_WINDOW_S or old.heading_deg is None:
+                return 0.0
+            change = (obs.heading_deg - old.heading_deg + 180.0) % 360.0 - 180.0
+            return -math.radians(change) / dt  # compass heading grows clockwise; + = left
         return 0.0
 
     def offsets(self, now_s: float, horizon_s: float | None = None) -> Offsets:
