@@ -72,6 +72,9 @@ class ShaperStats:
     loops: int = 0
 
 
+MAX_CATCH_UP = 100  # quanta settled one by one in a step before the rest goes in one window
+
+
 def _runs(refs: np.ndarray) -> tuple[list[int], np.ndarray]:
     """(the refs of each run of equal values, the run index of every element): pairs come
     frame by frame, so this is np.unique without the sort (a frame split over two runs
@@ -288,8 +291,13 @@ class Shaper:
         # window would make the next step slower still and the shaper would never catch up.
         q = self.quantum_ns / 1e9
         t = self._last_until_s
+        windows = 0
         while True:
-            t_next = until_s if until_s - t <= 1.5 * q else t + q
+            windows += 1
+            # at most MAX_CATCH_UP quanta per step (then the rest at once): a step stays
+            # bounded even after a long stall, and the loop keeps seeing its stop signal
+            last = until_s - t <= 1.5 * q or windows >= MAX_CATCH_UP
+            t_next = until_s if last else t + q
             if t_next >= until_s:
                 batch, txs = txs, []
             else:
@@ -605,7 +613,8 @@ def main(argv: Sequence[str]) -> int:
                 aligned = True
                 next_ns = shaper.start_ns + max(0, -(-(now - shaper.start_ns) // q)) * q
             if now < next_ns:
-                time.sleep((next_ns - now) / 1e9)
+                time.sleep(min(next_ns - now, q) / 1e9)  # a stop is seen within a quantum
+                continue
             elif now - next_ns > q:
                 shaper.stats.loop_overruns += 1
                 next_ns = now
