@@ -1,8 +1,8 @@
 """``v2p bench mesh``: the congestion study on real processes next to raw Zenoh pub/sub.
 
-Runs (1) a raw baseline: N processes, each a Zenoh client putting a 60-byte sample at
-10 Hz through one router to one subscriber, and (2) the ``congestion-study`` scenario
-(404 device processes, router, shaper) for the same duration, in the same invocation, and
+Runs (1) the ``congestion-study`` scenario (404 device processes, router, shaper) and
+(2) a raw baseline: N processes, each a Zenoh client putting a 60-byte sample at 10 Hz
+through one router to one subscriber, for the same duration, in the same invocation, and
 prints tick miss ratio, messages/s through the router, latency p50/p99, PSS per device,
 router and shaper CPU, and start-up time. Numbers, never assertions: the machine's load
 matters, so both are measured in one run.
@@ -95,11 +95,13 @@ def main(argv: Sequence[str]) -> int:
     out = Path(a.out or f"runs/bench-mesh-{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
     n = len(load_scenario(a.scenario, a.overrides).devices)
-    raw = None if a.skip_raw else raw_baseline(n, a.duration, out / "raw")
     run_argv = [a.scenario, "--duration", str(a.duration), "--out", str(out / "run"), "--no-plots", "--quiet"]
     for o in a.overrides:
         run_argv += ["--set", o]
+    # the study first: a process has one forkserver, and it must be the one that preloads
+    # the device code (started by the raw baseline, every device would import it itself)
     report = run_scenario(parse_args(run_argv))
+    raw = None if a.skip_raw else raw_baseline(n, a.duration, out / "raw")
     shapers = report.get("shapers") or [{}]
     dur = report["duration_s"]
     result = {
