@@ -292,17 +292,16 @@ class Shaper:
         q = self.quantum_ns / 1e9
         t = self._last_until_s
         windows = 0
+        ready = [x.t_ready_s for x in txs]  # sorted, as _ingest returns them
+        first = 0
         while True:
             windows += 1
             # at most MAX_CATCH_UP quanta per step (then the rest at once): a step stays
             # bounded even after a long stall, and the loop keeps seeing its stop signal
             last = until_s - t <= 1.5 * q or windows >= MAX_CATCH_UP
             t_next = until_s if last else t + q
-            if t_next >= until_s:
-                batch, txs = txs, []
-            else:
-                cut = bisect.bisect_left([x.t_ready_s for x in txs], t_next)
-                batch, txs = txs[:cut], txs[cut:]
+            cut = len(txs) if t_next >= until_s else bisect.bisect_left(ready, t_next, first)
+            batch, first = txs[first:cut], cut
             res = self.air.resolve(batch, t_next)
             self._last_until_s = t = t_next
             self.metrics.add(res, self._kinds, self._ids, receivers=self._owned_mask(res.n_devices))

@@ -118,8 +118,8 @@ def run(scenario: Any, seconds: float, profile: str | None = None, progress: boo
             shaper_s += perf() - a
             heapq.heappush(events, (t_ns + quantum_ns, 0, -1))
             continue
-        rt, phase = runtimes[who]
-        t_s = (t_ns - START_NS - phase) / 1e9 + phase / 1e9
+        rt, _phase = runtimes[who]
+        t_s = (t_ns - START_NS) / 1e9
         if prof is not None:
             prof.enable()
         a = perf()

@@ -251,6 +251,11 @@ def gather(deliveries: list[tuple[Delivery, int]], device_id: str) -> Received |
     """One receiver's frames out of several deliveries (each with its arrival time, wall
     ns), merged into one table: a few numpy calls per tick instead of per delivery.
     None when the receiver is in none of them."""
+    return _gather([(d, recv_ns, receiver_row(d, device_id)) for d, recv_ns in deliveries])
+
+
+def _gather(deliveries: list[tuple[Delivery, int, int]]) -> Received | None:
+    """``gather`` with each delivery's receiver row already found (-1: not in it)."""
     metas: list[bytes] = []
     bits: list[np.ndarray] = []
     counts: list[int] = []
@@ -260,8 +265,7 @@ def gather(deliveries: list[tuple[Delivery, int]], device_id: str) -> Received |
     cbp: list[tuple[float, float]] = []
     found = 0
     itemsize = FRAME_DTYPE.itemsize
-    for d, recv_ns in deliveries:
-        row = receiver_row(d, device_id)
+    for d, recv_ns, row in deliveries:
         if row < 0:
             continue
         found += 1
@@ -308,4 +312,4 @@ def for_receiver(d: Delivery, device_id: str) -> tuple[Received | None, int]:
     row = receiver_row(d, device_id)
     if row < 0:
         return None, -1
-    return gather([(d, d.t_ns)], device_id), row
+    return _gather([(d, d.t_ns, row)]), row

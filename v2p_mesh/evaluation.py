@@ -581,6 +581,10 @@ def plot_per_vs_distance(path: str | Path, tables: Mapping[str, PerTable], title
         ylim=(-0.02, 1.02),
         title=title or "PER vs distance (all senders)",
     )
+    return _save(fig, ax, path)
+
+
+def _save(fig: Any, ax: Any, path: str | Path) -> Path:
     ax.grid(True, alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
         ax.legend()
@@ -600,9 +604,4 @@ def plot_cbp_vs_time(
     ax.set(
         xlabel="time (s)", ylabel="mean CBP (%)", title=title or "Channel Busy Percentage vs time"
     )
-    ax.grid(True, alpha=0.3)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    return Path(path)
+    return _save(fig, ax, path)

@@ -282,34 +282,25 @@ def _history(h: PathHistory) -> tuple[int, int]:
     return v << an | acc, nb + an
 
 
+def _field(value: float | None, scale: float, offset: int, lo: int, hi: int, unavailable: int) -> int:
+    """One path-history offset in its UPER units, ``unavailable`` for None; out of range is
+    left to asn1tools (which names the field)."""
+    if value is None:
+        return unavailable
+    raw = _fr(value * scale) + offset
+    if not lo <= raw <= hi:
+        raise _Unsupported
+    return raw
+
+
 def _point(p: PathHistoryPoint) -> tuple[int, int]:
     """A PathHistoryPoint of any shape as (bits, bit count)."""
     la, lo, e, t = p.lat_offset_deg, p.lon_offset_deg, p.elevation_offset_m, p.time_offset_s
     s, acc, hd = p.speed_mps, p.pos_accuracy, p.heading_deg
-    if la is None:
-        lar = 0
-    else:
-        lar = _fr(la * 1e7) + 131072
-        if not 1 <= lar <= 262143:
-            raise _Unsupported
-    if lo is None:
-        lor = 0
-    else:
-        lor = _fr(lo * 1e7) + 131072
-        if not 1 <= lor <= 262143:
-            raise _Unsupported
-    if e is None:
-        er = 0
-    else:
-        er = _fr(e * 10) + 2048
-        if not 1 <= er <= 4095:
-            raise _Unsupported
-    if t is None:
-        tr = 65534
-    else:
-        tr = _fr(t * 100) - 1
-        if not 0 <= tr <= 65533:
-            raise _Unsupported
+    lar = _field(la, 1e7, 131072, 1, 262143, 0)
+    lor = _field(lo, 1e7, 131072, 1, 262143, 0)
+    er = _field(e, 10, 2048, 1, 4095, 0)
+    tr = _field(t, 100, -1, 0, 65533, 65534)
     x = (
         ((((s is not None) << 2 | (acc is not None) << 1 | (hd is not None)) << 18 | lar) << 18
          | lor) << 12 | er
