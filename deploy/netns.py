@@ -33,6 +33,11 @@ HOST_IFACE = "eth0"
 BRIDGE = "br0"
 
 
+def _tc() -> str:
+    """tc lives in sbin, which a user's PATH often lacks."""
+    return shutil.which("tc") or next((p for p in ("/usr/sbin/tc", "/sbin/tc") if os.path.exists(p)), "tc")
+
+
 def available() -> bool:
     """Root, and an ``ip`` that can list namespaces."""
     if os.geteuid() != 0 or shutil.which("ip") is None:
@@ -50,17 +55,17 @@ def run(argv: Sequence[str], check: bool = True) -> subprocess.CompletedProcess[
 
 
 def netem_argv(netns: str, dev: str, delay_ms: float, loss_pct: float) -> list[str]:
-    return ["ip", "netns", "exec", netns, "tc", "qdisc", "replace", "dev", dev, "root", "netem",
+    return ["ip", "netns", "exec", netns, _tc(), "qdisc", "replace", "dev", dev, "root", "netem",
             "delay", f"{delay_ms:g}ms", "loss", f"{loss_pct:g}%"]
 
 
 def tbf_argv(netns: str, dev: str, rate_kbit: float, latency_ms: float, burst_bytes: int = 1600) -> list[str]:
-    return ["ip", "netns", "exec", netns, "tc", "qdisc", "replace", "dev", dev, "root", "tbf",
+    return ["ip", "netns", "exec", netns, _tc(), "qdisc", "replace", "dev", dev, "root", "tbf",
             "rate", f"{rate_kbit:g}kbit", "burst", str(burst_bytes), "latency", f"{latency_ms:g}ms"]
 
 
 def qdisc_del_argv(netns: str, dev: str) -> list[str]:
-    return ["ip", "netns", "exec", netns, "tc", "qdisc", "del", "dev", dev, "root"]
+    return ["ip", "netns", "exec", netns, _tc(), "qdisc", "del", "dev", dev, "root"]
 
 
 @dataclass(frozen=True)
