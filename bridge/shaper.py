@@ -576,12 +576,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("--priority", choices=("realtime", "normal"), default="realtime",
                    help="run ahead of the device processes (SCHED_RR where permitted; default realtime)")
     p.add_argument("--max-run-s", type=float, default=None,
-                   help="stop by itself this long after tick 0 (default: scenario duration + 10 s)")
+                   help="stop by itself this long (scenario time) after tick 0 (default: scenario duration + 10 s)")
     return p.parse_args(list(argv))
 
 
 def main(argv: Sequence[str]) -> int:
     from bridge.zenoh_transport import ZenohTransport, raise_priority
+    from devices.clock import Timebase
     from v2p_mesh.geohash import is_valid
     from v2p_mesh.scenario import load_resolved
 
@@ -603,23 +604,26 @@ def main(argv: Sequence[str]) -> int:
         shaper = Shaper(scenario, transport, args.name, args.run_id, cells, args.hold_ms)
         print(f"ready shaper {args.name} cells={args.cells or 'all'}", flush=True)
         q = shaper.quantum_ns
-        next_ns = (time.time_ns() // q + 1) * q
+        tb = Timebase(scenario.time_dilation)  # the run's emulated time (= wall unless dilated)
+        next_ns = (tb.now_ns() // q + 1) * q
         aligned = False
         while not stop.is_set() and not shaper.stopped:
-            now = time.time_ns()
             if not aligned and shaper.start_ns is not None:
                 # steps on the run's own grid (tick 0 + k quanta): the delivery slots start there
                 aligned = True
+                tb.epoch_ns = shaper.start_ns
+                now = tb.now_ns()
                 next_ns = shaper.start_ns + max(0, -(-(now - shaper.start_ns) // q)) * q
+            now = tb.now_ns()
             if now < next_ns:
-                time.sleep(min(next_ns - now, q) / 1e9)  # a stop is seen within a quantum
+                tb.sleep(min(next_ns - now, q))  # a stop is seen within a quantum
                 continue
             elif now - next_ns > q:
                 shaper.stats.loop_overruns += 1
                 next_ns = now
-            shaper.step(time.time_ns())
+            shaper.step(tb.now_ns())
             next_ns += q
-            if shaper.start_ns is not None and time.time_ns() > shaper.start_ns + int(max_run_s * 1e9):
+            if shaper.start_ns is not None and tb.now_ns() > shaper.start_ns + int(max_run_s * 1e9):
                 break
         summary = shaper.finish(Path(args.out))
         print(f"shaper {args.name} done: {json.dumps(summary)}", flush=True)

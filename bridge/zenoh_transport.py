@@ -13,7 +13,7 @@ import collections
 import json
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -104,7 +104,8 @@ class ZenohSubscription:
     with its arrival time, so latency is measured when the bytes arrive, not when the
     device's 10 Hz loop gets round to them."""
 
-    def __init__(self, session: Any, key_expr: str, capacity: int, timestamped: bool = False) -> None:
+    def __init__(self, session: Any, key_expr: str, capacity: int, timestamped: bool = False,
+                 now_ns: Callable[[], int] | None = None) -> None:
         import zenoh
 
         self.key_expr = key_expr
@@ -113,7 +114,7 @@ class ZenohSubscription:
         if timestamped:
             ring: collections.deque[Sample] = collections.deque(maxlen=capacity)
             self._ring = ring
-            now = time.time_ns
+            now = now_ns or time.time_ns  # the run's timebase (emulated time when dilated)
 
             def on_sample(s: Any) -> None:
                 att = s.attachment
@@ -188,8 +189,9 @@ class ZenohTransport:
         else:
             pub.put(payload, attachment=attachment)
 
-    def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False) -> ZenohSubscription:
-        sub = ZenohSubscription(self.session, key_expr, capacity, timestamped)
+    def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False,
+                  now_ns: Callable[[], int] | None = None) -> ZenohSubscription:
+        sub = ZenohSubscription(self.session, key_expr, capacity, timestamped, now_ns)
         self._subs.append(sub)
         return sub
 

@@ -62,7 +62,8 @@ class BenchBus:
             if key.startswith(p):
                 q.items.append(s)
 
-    def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False) -> _Queue:
+    def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False,
+                  now_ns: Any = None) -> _Queue:
         q = _Queue()
         if key_expr.endswith("/**"):
             self.prefix.append((key_expr[:-2], q))

@@ -88,6 +88,8 @@ def main(argv: Sequence[str]) -> int:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
     p.add_argument("--out", default=None, metavar="DIR")
     p.add_argument("--skip-raw", action="store_true")
+    p.add_argument("--time-dilation", metavar="D|auto", default=None,
+                   help="run the study D times slower than the wall (see v2p run); rates are per wall second")
     a = p.parse_args(list(argv))
     from deploy.spawner import parse_args, run_scenario
     from v2p_mesh.scenario import load_scenario
@@ -98,14 +100,18 @@ def main(argv: Sequence[str]) -> int:
     run_argv = [a.scenario, "--duration", str(a.duration), "--out", str(out / "run"), "--no-plots", "--quiet"]
     for o in a.overrides:
         run_argv += ["--set", o]
+    if a.time_dilation is not None:
+        run_argv += ["--time-dilation", a.time_dilation]
     # the study first: a process has one forkserver, and it must be the one that preloads
     # the device code (started by the raw baseline, every device would import it itself)
     report = run_scenario(parse_args(run_argv))
     raw = None if a.skip_raw else raw_baseline(n, a.duration, out / "raw")
     shapers = report.get("shapers") or [{}]
-    dur = report["duration_s"]
+    dilation = report.get("time_dilation") or 1.0
+    dur = report["duration_s"] * dilation  # wall seconds
     result = {
         "devices": report["devices"],
+        "time_dilation": dilation,
         "startup_s": report["startup_s"],
         "tick_miss_ratio": report["tick_miss_ratio"],
         "tx_per_s": round(report["messages_sent"] / dur, 1),
@@ -116,12 +122,16 @@ def main(argv: Sequence[str]) -> int:
         "pss_mb_per_device": report["pss_mb_per_device"],
         "cpu_share": report.get("services_cpu_share"),
         "device_cpu_ms_per_s": report.get("cpu_ms_per_s_per_device"),
+        "device_tick_cpu_ms": report.get("tick_cpu_ms_per_device"),
         "shaper_tx_late": sum(s.get("tx_late", 0) for s in shapers),
         "shaper_loop_overruns": sum(s.get("loop_overruns", 0) for s in shapers),
         "raw": raw,
     }
     (out / "bench.json").write_text(json.dumps(result, indent=2))
     print(f"congestion study: {result['devices']} device processes up in {result['startup_s']} s")
+    if dilation != 1.0:
+        print(f"  time dilation       x{dilation:g} (10 Hz emulated = {10 / dilation:g} Hz on the wall; "
+              "rates below per wall second, latency in emulated ms)")
     print(f"  tick miss ratio     {100 * (result['tick_miss_ratio'] or 0):.2f} %")
     print(f"  through the router  {result['tx_per_s']:.0f} tx/s in, {result['deliveries_per_s']:.0f} deliveries/s out "
           f"({result['frames_received_per_s']:.0f} frames/s received)")
@@ -129,6 +139,7 @@ def main(argv: Sequence[str]) -> int:
     print(f"  PSS per device      {result['pss_mb_per_device']} MB (median)")
     print(f"  CPU (share of one core) {result['cpu_share']}")
     print(f"  CPU per device      {result['device_cpu_ms_per_s']} ms/s (median, all threads)")
+    print(f"  CPU per tick        {result['device_tick_cpu_ms']} ms (median, main thread)")
     print(f"  shaper behind       {result['shaper_tx_late']} late transmissions, "
           f"{result['shaper_loop_overruns']} loop overruns")
     if raw:

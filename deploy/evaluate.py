@@ -13,12 +13,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from devices.clock import parse_dilation
 from v2p_mesh.errors import ConfigError, V2PError
 
 DEFAULT_SCENARIO = "congestion-study"
@@ -69,6 +71,13 @@ def _parser() -> argparse.ArgumentParser:
         help="compute the noiseless reference on every VRU (slow) instead of those that can come near",
     )
     c.add_argument("--shapers", type=int, default=1, help="shaper processes per run")
+    c.add_argument(
+        "--time-dilation",
+        default="auto",
+        metavar="D|auto",
+        help="run each emulation D times slower than the wall so this machine keeps every device's "
+        "ticks (default auto: 1 where the devices fit in real time, more where they do not)",
+    )
     c.add_argument(
         "--start-timeout",
         type=float,
@@ -153,6 +162,10 @@ def congestion(args: argparse.Namespace) -> int:
     )
     # the first policy's scenario checks the overrides before anything starts
     scenario = load_scenario(args.scenario, ev.policy_overrides(policies[0]) + common)
+    dilation = parse_dilation(args.time_dilation, len(scenario.devices), len(os.sched_getaffinity(0)))
+    if dilation != scenario.time_dilation:
+        common.append(f"time_dilation={dilation:g}")
+        scenario = load_scenario(args.scenario, ev.policy_overrides(policies[0]) + common)
     out = (
         Path(args.out)
         if args.out
@@ -162,7 +175,8 @@ def congestion(args: argparse.Namespace) -> int:
     n_veh = sum(1 for d in scenario.devices if d.kind == "vehicle")
     n_vru = len(scenario.devices) - n_veh
     _say(
-        f"v2p evaluate congestion: {scenario.name}, {n_vru} VRUs + {n_veh} vehicles, {scenario.duration_s:g} s, "
+        f"v2p evaluate congestion: {scenario.name}, {n_vru} VRUs + {n_veh} vehicles, {scenario.duration_s:g} s"
+        f"{f' time-dilated x{scenario.time_dilation:g}' if scenario.time_dilation != 1 else ''}, "
         f"policies {', '.join(policies)}, out {out}"
     )
 
@@ -190,10 +204,8 @@ def congestion(args: argparse.Namespace) -> int:
             "--start-timeout",
             str(args.start_timeout),
         ]
-        for o in ev.policy_overrides(policy) + list(args.overrides):
+        for o in ev.policy_overrides(policy) + common:
             argv += ["--set", o]
-        if args.duration is not None:
-            argv += ["--duration", str(args.duration)]
         if not args.plots:
             argv.append("--no-plots")  # per-device Fig. 6-8 plots: most of a big run's report time
         if args.quiet:
@@ -266,6 +278,12 @@ def congestion(args: argparse.Namespace) -> int:
         f"PER: {ev.PER_DEFINITION}.",
         f"Safety: {ev.SAFETY_DEFINITION}; tolerance {tolerance:g} s.",
     ]
+    if scenario.time_dilation != 1.0:
+        notes.append(
+            f"Time dilation x{scenario.time_dilation:g}: every run went {scenario.time_dilation:g} times slower than "
+            "the wall (ticks, air, latency, timestamps alike), so this machine could keep every device's 10 Hz "
+            "ticks; all times above are emulated time."
+        )
     if overloaded:
         notes.append(
             f"Warning: under {', '.join(overloaded)} the devices missed more than 5 % of their ticks, or "
@@ -280,6 +298,7 @@ def congestion(args: argparse.Namespace) -> int:
         "vrus": n_vru,
         "vehicles": n_veh,
         "duration_s": scenario.duration_s,
+        "time_dilation": scenario.time_dilation,
         "overrides": common,
         "per_definition": ev.PER_DEFINITION,
         "safety_definition": ev.SAFETY_DEFINITION,

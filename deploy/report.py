@@ -41,6 +41,16 @@ def _cpu_by_kind(devices: list[dict[str, Any]]) -> dict[str, float]:
     return {k: round(1e3 * statistics.median(v), 3) for k, v in sorted(by.items())}
 
 
+def _tick_cpu_by_kind(devices: list[dict[str, Any]]) -> dict[str, float]:
+    """Median main-thread CPU per tick, by device kind, in ms (``v2p bench device``'s
+    figure, measured in the real processes)."""
+    by: dict[str, list[float]] = {}
+    for d in devices:
+        if d.get("tick_cpu_ms") is not None:
+            by.setdefault(d.get("kind", "?"), []).append(d["tick_cpu_ms"])
+    return {k: round(statistics.median(v), 4) for k, v in sorted(by.items())}
+
+
 def build_report(scenario: Any, out: Path, events: list[dict[str, Any]], pss_samples: dict[str, float],
                  up_s: float | None, wall_s: float, interrupted: bool, plots: bool = True,
                  exit_codes: dict[str, int | None] | None = None) -> dict[str, Any]:
@@ -73,6 +83,7 @@ def build_report(scenario: Any, out: Path, events: list[dict[str, Any]], pss_sam
         "devices": len(scenario.devices),
         "devices_reported": len(devices),
         "duration_s": scenario.duration_s,
+        "time_dilation": scenario.time_dilation,
         "interrupted": interrupted,
         "startup_s": None if up_s is None else round(up_s, 2),
         "wall_s": round(wall_s, 2),
@@ -82,6 +93,7 @@ def build_report(scenario: Any, out: Path, events: list[dict[str, Any]], pss_sam
         "latency_ms": lat.summary_ms(),
         "pss_mb_per_device": round(statistics.median(pss), 2) if pss else None,
         "cpu_ms_per_s_per_device": _cpu_by_kind(devices),
+        "tick_cpu_ms_per_device": _tick_cpu_by_kind(devices),
         "shapers": [s.get("summary", {}) for s in shapers],
         "device_failures": failures,
     }

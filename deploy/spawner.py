@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
+import os
 import signal
 import sys
 import time
@@ -22,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from deploy.services import Service, start_router
+from devices.clock import Timebase, parse_dilation
 from v2p_mesh.errors import ConfigError, TransportError
 
 
@@ -30,6 +32,10 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE",
                    help="override a scenario field, e.g. --set duration_s=20 --set channel.model=disc (repeatable)")
     p.add_argument("--duration", type=float, metavar="S", help="scenario duration in seconds (same as --set duration_s=S)")
+    p.add_argument("--time-dilation", metavar="D|auto",
+                   help="run the whole emulation D times slower than the wall, to emulate D times the load "
+                        "this machine can in real time (same as --set time_dilation=D; default 1); auto: "
+                        "what the device count needs on this machine's cores")
     p.add_argument("--out", metavar="DIR", help="report directory (default: runs/<scenario>-<time>)")
     p.add_argument("--router", action="append", default=[], metavar="ENDPOINT",
                    help="use this running router instead of starting one (repeatable)")
@@ -127,6 +133,9 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
     if args.shapers < 1:
         raise ConfigError(f"--shapers must be >= 1, got {args.shapers}")
     scenario = load_scenario(args.scenario, overrides)
+    if getattr(args, "time_dilation", None) is not None:
+        d = parse_dilation(args.time_dilation, len(scenario.devices), len(os.sched_getaffinity(0)))
+        scenario = load_scenario(args.scenario, [*overrides, f"time_dilation={d}"])
     asn_files = tuple(str(Path(f).resolve()) for f in args.asn)
     if asn_files:
         from v2p_mesh.j2735 import J2735Codec
@@ -161,7 +170,8 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
             router, ep = start_router(out / "logs")
             services.append(router)
             router_eps = [ep]
-        progress.line(f"v2p run {scenario.name}: {len(devices)} devices, {scenario.duration_s:g} s, "
+        dilated = f" (time dilated x{scenario.time_dilation:g})" if scenario.time_dilation != 1.0 else ""
+        progress.line(f"v2p run {scenario.name}: {len(devices)} devices, {scenario.duration_s:g} s{dilated}, "
                       f"channel {scenario.channel.model}/{scenario.channel.fading}, router {', '.join(router_eps)}, out {out}")
         transport = ZenohTransport(router_eps, what="spawner")
         events_sub = transport.subscribe(keys.events_selector(run_id), capacity=100_000)
@@ -208,10 +218,11 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
         for _ in range(3):
             transport.publish(keys.control_key(run_id), encode_control(ControlMsg("start", start_ns)))
             time.sleep(0.05)
+        tb = Timebase(scenario.time_dilation, start_ns)  # emulated time (the wall unless dilated)
         end_ns = start_ns + int(scenario.duration_s * 1e9)
         pss_at = start_ns + int(min(scenario.duration_s / 2, 5.0) * 1e9)
         n_warn = 0
-        while time.time_ns() < end_ns + 300_000_000:
+        while tb.now_ns() < end_ns + 300_000_000:
             for s in events_sub.drain():
                 try:
                     ev = json.loads(s.payload)
@@ -221,7 +232,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
                 if ev.get("onset") and ev.get("alerted", True):
                     n_warn += 1
                     progress.line(format_warning(ev))
-            if not pss_samples and time.time_ns() >= pss_at:
+            if not pss_samples and tb.now_ns() >= pss_at:
                 for spec, p in zip(devices, procs, strict=False):
                     v = pss_mb(p.pid)
                     if v is not None:
@@ -231,7 +242,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
                     log = svc.log_path.read_text(errors="replace").strip().splitlines()
                     raise TransportError(f"{svc.name} stopped during the run: {log[-1] if log else 'no output'} "
                                          f"(log: {svc.log_path})")
-            t = max(0.0, (time.time_ns() - start_ns) / 1e9)
+            t = max(0.0, (tb.now_ns() - start_ns) / 1e9)
             alive = sum(1 for p in procs if p.is_alive())
             progress.update(f"t={min(t, scenario.duration_s):6.1f}/{scenario.duration_s:g} s  "
                             f"devices {alive}/{len(devices)}  warnings {n_warn}")
@@ -274,7 +285,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
                           interrupted=interrupted, plots=not args.no_plots, exit_codes=exit_codes)
     report["services_cpu_s"] = services_cpu
     report["out"] = str(out)
-    run_s = scenario.duration_s if not interrupted else None
+    run_s = scenario.duration_s * scenario.time_dilation if not interrupted else None  # wall s
     if run_s:
         report["services_cpu_share"] = {k: (round(v / run_s, 3) if v is not None else None)
                                         for k, v in services_cpu.items()}

@@ -37,6 +37,7 @@ class DeviceArgs(msgspec.Struct, frozen=True):
 
 def run_device(args: DeviceArgs) -> int:
     from bridge.zenoh_transport import ZenohTransport
+    from devices.clock import Timebase
     from devices.logic import make_logic
     from devices.runtime import (
         DeviceRuntime,
@@ -78,6 +79,7 @@ def run_device(args: DeviceArgs) -> int:
             delivery_mode=scenario.channel.delivery,
             phase_s=phase_for(index, scenario.seed, 0.1),
             slots=delivery_slots(scenario.channel),
+            timebase=Timebase(scenario.time_dilation),
         )
         install_signal_handlers(rt.stop_event)
         transport.declare_token(keys.alive_key(logic.kind, args.device_id))

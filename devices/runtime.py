@@ -20,7 +20,7 @@ from typing import Any, Protocol
 
 import msgspec
 
-from devices.clock import TickClock
+from devices.clock import TickClock, Timebase
 from v2p_mesh import keys
 from v2p_mesh.delivery import (
     Delivery,
@@ -91,8 +91,10 @@ class DeviceRuntime:
         phase_s: float = 0.0,
         presence_every_s: float = 0.5,
         slots: int = 1,
+        timebase: Timebase | None = None,
     ) -> None:
         self.logic = logic
+        self.timebase = timebase or Timebase()  # emulated time (scenario.time_dilation)
         self.transport = transport
         self.run_id = run_id
         self.duration_s = duration_s
@@ -113,6 +115,7 @@ class DeviceRuntime:
         self._last_presence_t = -1e9
         self._seq = 0
         self.cpu_share: float | None = None
+        self.tick_cpu_s = 0.0  # the main thread's CPU inside ticks (the bench's figure, for real)
         self._tx_keys: dict[tuple[str, str], str] = {}
         self._ctl = transport.subscribe(keys.control_key(run_id), capacity=64)
 
@@ -153,7 +156,8 @@ class DeviceRuntime:
         # per quantum: stamp each batch when it arrives (latency as the radio delivered it);
         # per tick: the batch is for this tick, so it waits in zenoh's queue with no Python
         # callback (one wake less per tick) and its latency is the age at the tick
-        self._rx_sub = self.transport.subscribe(key, capacity=4096, timestamped=self.slots <= 1)
+        self._rx_sub = self.transport.subscribe(key, capacity=4096, timestamped=self.slots <= 1,
+                                                now_ns=self.timebase.now_ns)
         self._rx_cell = cell
         if old is not None:
             # keep the old one until the new one exists so a cell change loses nothing
@@ -166,7 +170,7 @@ class DeviceRuntime:
         batch: list[tuple[Delivery, int]] = []
         for s in sub.drain():
             try:
-                batch.append((decode_delivery(s.payload), s.recv_ns or time.time_ns()))
+                batch.append((decode_delivery(s.payload), s.recv_ns or self.timebase.now_ns()))
             except V2PError:
                 self.decode_errors += 1
         if not batch:
@@ -182,15 +186,18 @@ class DeviceRuntime:
 
     # -- main loop ---------------------------------------------------------------------------
     def run(self, start_ns: int) -> None:
-        self.clock = clock = TickClock(self.period_s, start_ns, self.phase_s)
+        self.clock = clock = TickClock(self.period_s, start_ns, self.phase_s, self.timebase)
         self.logic.start_ns = start_ns
         cpu0, wall0 = time.process_time(), time.monotonic()
+        thread_time = time.thread_time
         while not self.stop_event.is_set():
             _k, t_s = clock.wait()
             if t_s > self.duration_s:
                 break
+            c0 = thread_time()
             self._poll_control()
             self.tick(t_s)
+            self.tick_cpu_s += thread_time() - c0
         self._drain()
         # every thread of the process (zenoh's included), per second of the run
         self.cpu_share = (time.process_time() - cpu0) / max(time.monotonic() - wall0, 1e-9)
@@ -199,12 +206,13 @@ class DeviceRuntime:
         """One 100 ms step: what arrived, the logic, what it transmits. ``now_ns`` is the
         wall clock (a benchmark drives a simulated one)."""
         self._drain()
-        res = self.logic.step(t_s, time.time_ns() if now_ns is None else now_ns)
+        clock_now = self.timebase.now_ns
+        res = self.logic.step(t_s, clock_now() if now_ns is None else now_ns)
         self._follow_cell(res.cell)
         me = self.logic.device_id
         kind = self.logic.kind
         if now_ns is None:
-            now_ns = time.time_ns()  # handed to the radio after the step, not before
+            now_ns = clock_now()  # handed to the radio after the step, not before
         for out in res.outgoing:
             self._seq += 1
             header = encode_tx_header(TxHeader(now_ns, res.e_m, res.n_m, out.tx_dbm, kind, self._seq, self.slot))
@@ -234,6 +242,7 @@ class DeviceRuntime:
             "ticks": clock.ticks if clock else 0,
             "ticks_missed": clock.missed if clock else 0,
             "cpu_share": None if self.cpu_share is None else round(self.cpu_share, 5),
+            "tick_cpu_ms": round(1e3 * self.tick_cpu_s / clock.ticks, 4) if clock and clock.ticks else None,
         }
         out.update(self.logic.stats())
         return out

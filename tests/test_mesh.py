@@ -190,7 +190,10 @@ def test_bad_scenario_and_options_give_one_line(tmp_path: Path) -> None:
     for args, needle in ((["run", str(bad)], "duration_s"),
                          (["run", "no-such-scenario"], "no-such-scenario"),
                          (["run", "outdoor-straight", "--set", "channel.model=warp"], "channel.model"),
-                         (["run", "outdoor-straight", "--duration", "-3"], "--duration")):
+                         (["run", "outdoor-straight", "--duration", "-3"], "--duration"),
+                         (["run", "outdoor-straight", "--time-dilation", "0.5"], "--time-dilation"),
+                         (["run", "outdoor-straight", "--time-dilation", "fast"], "--time-dilation"),
+                         (["run", "outdoor-straight", "--set", "time_dilation=500"], "time_dilation")):
         res = subprocess.run([sys.executable, "-m", "v2p_mesh.cli", *args, "--out", str(tmp_path / "o")],
                              capture_output=True, text=True, timeout=60, cwd=REPO)
         assert res.returncode != 0

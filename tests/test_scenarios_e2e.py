@@ -30,12 +30,17 @@ def _run(tmp: Path, name: str, overrides: list[str]) -> dict:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", SCENARIOS)
-def test_scenario_warns_like_the_noiseless_reference(tmp_path: Path, name: str) -> None:
+@pytest.mark.parametrize(("name", "dilation"), [*((n, 1.0) for n in SCENARIOS), ("crossing-straight", 2.0)])
+def test_scenario_warns_like_the_noiseless_reference(tmp_path: Path, name: str, dilation: float) -> None:
     scenario = load_scenario(name)
     noiseless = [o for i in range(len(scenario.devices))
                  for o in (f"devices.{i}.gps_noise_m=0", f"devices.{i}.sensor_noise=0")]
-    report = _run(tmp_path, name, noiseless)
+    report = _run(tmp_path, name, [*noiseless, f"time_dilation={dilation}"])
+    # time-dilated: the same scenario, the same warnings, d times longer on the wall
+    assert report["time_dilation"] == dilation
+    assert report["wall_s"] >= dilation * scenario.duration_s
+    assert report["tick_miss_ratio"] < 0.01
+    assert report["messages_sent"] >= 0.99 * 10 * scenario.duration_s * len(scenario.devices)
     warnings = report["warnings"]
     ref = report["safety"]["reference"]
     assert ref["expected"] > 0

@@ -103,6 +103,56 @@ def test_tick_clock_is_drift_free_and_counts_misses() -> None:
     assert t == pytest.approx(k * 0.01, abs=1e-6)
 
 
+def test_dilated_tick_clock_runs_slower_than_the_wall() -> None:
+    import time
+
+    from devices.clock import Timebase
+
+    start = time.time_ns()
+    c = TickClock(0.01, start, timebase=Timebase(3.0))
+    t0 = time.monotonic()
+    for _ in range(6):
+        k, t = c.wait()
+    wall = time.monotonic() - t0
+    assert c.missed == 0 and k == 5 and t == pytest.approx(0.05, abs=1e-9)
+    assert 0.14 <= wall < 0.4  # 5 emulated periods of 10 ms are 150 ms of wall
+    tb = c.timebase
+    assert tb.epoch_ns == start
+    assert (tb.now_ns() - start) / 1e9 == pytest.approx((time.time_ns() - start) / 3e9, abs=0.005)
+
+
+def test_timebase_before_its_epoch_is_the_wall_and_never_runs_backwards(monkeypatch: pytest.MonkeyPatch) -> None:
+    import time
+
+    from devices.clock import Timebase
+
+    wall = [10_000_000_000]
+    monkeypatch.setattr(time, "time_ns", lambda: wall[0])
+    tb = Timebase(2.0)
+    assert tb.now_ns() == 10_000_000_000
+    tb.epoch_ns = 11_000_000_000  # the start is announced a second ahead
+    assert tb.now_ns() == 10_500_000_000  # forward, not back
+    wall[0] = 13_000_000_000
+    assert tb.now_ns() == 12_000_000_000
+    assert Timebase(1.0, 11_000_000_000).now_ns() == 13_000_000_000
+
+
+def test_auto_dilation_follows_the_measured_real_time_capacity() -> None:
+    from devices.clock import auto_dilation, parse_dilation
+    from v2p_mesh.errors import ConfigError
+
+    assert auto_dilation(150, 2) == 1.0
+    assert auto_dilation(200, 2) == 1.0
+    assert auto_dilation(404, 2) == 2.5
+    assert auto_dilation(404, 8) == 1.0
+    assert auto_dilation(1000, 1) == 10.0
+    assert parse_dilation("auto", 404, 2) == 2.5
+    assert parse_dilation("3", 10, 2) == 3.0
+    for bad in ("0.5", "101", "nan", "soon"):
+        with pytest.raises(ConfigError, match="--time-dilation"):
+            parse_dilation(bad, 10, 2)
+
+
 def test_path_history_chord_compression() -> None:
     b = PathHistoryBuilder(max_points=15, chord_error_m=1.0)
     # a straight line keeps a breadcrumb only every max_pending (20) points

@@ -289,6 +289,9 @@ class Scenario(_Spec, frozen=True, kw_only=True):
     description: str = ""
     seed: int = 0
     duration_s: Positive = 20.0
+    # > 1: the whole emulation (ticks, air, latency, timestamps) runs this many times slower
+    # than the wall, so a machine emulates that many times the load it could in real time
+    time_dilation: Annotated[float, Meta(ge=1.0, le=100.0)] = 1.0
     origin: Origin = msgspec.field(default_factory=Origin)
     road: Road = msgspec.field(default_factory=Road)
     channel: ChannelConfig = msgspec.field(default_factory=ChannelConfig)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import collections
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import NamedTuple, Protocol
 
 
@@ -19,7 +19,7 @@ class Sample(NamedTuple):
     key: str
     payload: bytes
     attachment: bytes | None
-    recv_ns: int = 0  # wall clock when it reached this process (0 = not recorded)
+    recv_ns: int = 0  # when it reached this process, ns on the run's clock (0 = not recorded)
 
 
 class Subscription(Protocol):
@@ -33,7 +33,8 @@ class Subscription(Protocol):
 class Transport(Protocol):
     def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None: ...
 
-    def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False) -> Subscription: ...
+    def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False,
+                  now_ns: Callable[[], int] | None = None) -> Subscription: ...
 
     def close(self) -> None: ...
 
@@ -57,14 +58,18 @@ def _match(pattern: list[str], chunks: list[str]) -> bool:
 
 
 class _MemorySubscription:
-    def __init__(self, bus: MemoryTransport, key_expr: str, capacity: int) -> None:
+    def __init__(self, bus: MemoryTransport, key_expr: str, capacity: int,
+                 now_ns: Callable[[], int] | None = None) -> None:
         self._bus = bus
+        self._now_ns = now_ns  # stamps arrivals on this clock (the run's timebase) instead
         self.key_expr = key_expr
         self._queue: collections.deque[Sample] = collections.deque(maxlen=capacity)
         self._cond = threading.Condition()
         self.closed = False
 
     def _offer(self, sample: Sample) -> None:
+        if self._now_ns is not None:
+            sample = sample._replace(recv_ns=self._now_ns())
         with self._cond:
             self._queue.append(sample)
             self._cond.notify()
@@ -104,8 +109,9 @@ class MemoryTransport:
             if key_matches(sub.key_expr, key):
                 sub._offer(sample)
 
-    def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False) -> _MemorySubscription:
-        sub = _MemorySubscription(self, key_expr, capacity)
+    def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False,
+                  now_ns: Callable[[], int] | None = None) -> _MemorySubscription:
+        sub = _MemorySubscription(self, key_expr, capacity, now_ns)
         with self._lock:
             self._subs.append(sub)
         return sub
