@@ -7,6 +7,12 @@ device sees exactly the deliveries it would see on the mesh, and times each devi
 processes cannot disturb. It prints the cost per tick by kind and phase and the budget
 it implies: N devices x 10 Hz x cost must fit the machine's cores next to the router and
 the shaper. ``--profile FILE`` writes a cProfile of the device ticks only.
+
+In one process the devices share one copy of the code and the caches stay warm. On the
+mesh each of 400 processes has its own interpreter, and its tick starts with caches that
+the other 399 have emptied: the same tick costs about 2.5 times as much there
+(``tick_cpu_ms_per_device`` in a run's report). ``--cold MB`` sweeps that many MB through
+the caches before each device's tick (outside the timed part), which reproduces it.
 """
 
 from __future__ import annotations
@@ -75,7 +81,8 @@ class BenchBus:
         pass
 
 
-def run(scenario: Any, seconds: float, profile: str | None = None, progress: bool = True) -> dict[str, Any]:
+def run(scenario: Any, seconds: float, profile: str | None = None, progress: bool = True,
+        cold_mb: float = 0.0) -> dict[str, Any]:
     from bridge.shaper import Shaper
     from devices.logic import make_logic
     from devices.runtime import DeviceRuntime, phase_for
@@ -105,6 +112,7 @@ def run(scenario: Any, seconds: float, profile: str | None = None, progress: boo
         import cProfile
 
         prof = cProfile.Profile()
+    sweep = np.zeros(int(cold_mb * 2**20), dtype=np.uint8) if cold_mb > 0 else None
     wall0 = time.perf_counter()
     next_print = wall0 + 5.0
     perf = time.perf_counter
@@ -121,6 +129,8 @@ def run(scenario: Any, seconds: float, profile: str | None = None, progress: boo
             continue
         rt, _phase = runtimes[who]
         t_s = (t_ns - START_NS) / 1e9
+        if sweep is not None:
+            sweep[::64] += 1  # one write per cache line: the other processes' footprint
         if prof is not None:
             prof.enable()
         a = perf()
@@ -161,15 +171,22 @@ def main(argv: Sequence[str]) -> int:
     p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE")
     p.add_argument("--profile", metavar="FILE", help="cProfile of the device ticks")
     p.add_argument("--json", metavar="FILE", help="also write the numbers here")
+    p.add_argument("--cold", type=float, default=0.0, metavar="MB",
+                   help="sweep MB through the caches before each tick, as the other processes of a mesh "
+                        "do (e.g. 64: more than this machine's L3); default 0, warm")
     a = p.parse_args(list(argv))
+    if not 0 <= a.cold <= 4096:
+        print(f"v2p bench device: error: --cold must be from 0 to 4096 MB, got {a.cold:g}", file=sys.stderr)
+        return 2
     try:
         scenario = load_scenario(a.scenario, a.set)
     except V2PError as exc:
         print(f"v2p bench device: error: {exc}", file=sys.stderr)
         return 1
-    print(f"{scenario.name}: {len(scenario.devices)} devices, {a.seconds:g} simulated s in one process",
-          file=sys.stderr)
-    res = run(scenario, a.seconds, a.profile)
+    print(f"{scenario.name}: {len(scenario.devices)} devices, {a.seconds:g} simulated s in one process"
+          + (f", caches swept of {a.cold:g} MB before each tick" if a.cold else ""), file=sys.stderr)
+    res = run(scenario, a.seconds, a.profile, cold_mb=a.cold)
+    res["cold_mb"] = a.cold
     for kind, s in res["per_tick_ms"].items():
         print(f"  {kind:8s} per tick  mean {s['mean']:.3f} ms  p50 {s['p50']:.3f}  p99 {s['p99']:.3f}  ({s['ticks']} ticks)")
     print(f"  all devices need {res['devices_core_share']:.2f} cores at 10 Hz; the shaper {res['shaper_core_share']:.2f}")

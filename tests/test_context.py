@@ -91,18 +91,25 @@ def test_dwell_interrupted_run_restarts_and_none_holds() -> None:
 
 
 def test_stationary_detector_window_and_dwell() -> None:
-    p = ContextParams(stationary_dwell_s=2.0, exit_dwell_s=0.3, stationary_window_s=1.0)
-    det = StationaryDetector(p)
-    rng = np.random.default_rng(1)
-    states = []
-    for k, t in enumerate(ticks(100)):
-        walking = k < 30 or k >= 70
-        gyro = rng.normal(0, 15.0) if walking else 0.01 * rng.standard_normal()
-        accel = 9.81 + (rng.normal(0, 2.0) if walking else 0.01 * rng.standard_normal())
-        states.append(det.step(t, gyro, accel))
+    def run(p: ContextParams) -> list[bool]:
+        det = StationaryDetector(p)
+        rng = np.random.default_rng(1)
+        states = []
+        for k, t in enumerate(ticks(100)):
+            walking = k < 30 or k >= 70
+            gyro = rng.normal(0, 15.0) if walking else 0.01 * rng.standard_normal()
+            accel = 9.81 + (rng.normal(0, 2.0) if walking else 0.01 * rng.standard_normal())
+            states.append(det.step(t, gyro, accel))
+        return states
+
+    states = run(ContextParams(stationary_dwell_s=2.0, stationary_exit_dwell_s=0.3, stationary_window_s=1.0))
     # still from tick 30; the window (ages < 1 s) is clean from tick 39; active 2 s later
     assert states.index(True) == 59
     assert all(states[59:73]) and not any(states[73:])  # moving from 70: off after 0.3 s
+    # by default a stationary phone wakes on the first tick that shows motion
+    states = run(ContextParams(stationary_dwell_s=2.0, stationary_window_s=1.0))
+    assert states.index(True) == 59
+    assert all(states[59:70]) and not any(states[70:])
 
 
 def test_stationary_threshold_on_accel_alone() -> None:

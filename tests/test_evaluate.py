@@ -406,6 +406,7 @@ def test_tiny_study_end_to_end(tmp_path: Path, no_leaked_processes: None) -> Non
     assert res.stdout.startswith("# Congestion study (13 VRUs + 4 vehicles, 10 s)")  # 10 walkers + 3 crossers
     doc = json.loads((out / "evaluation.json").read_text())
     assert (doc["vrus"], doc["vehicles"], doc["duration_s"]) == (13, 4, 10.0)
+    assert doc["time_dilation"] == 1.0  # auto: 17 devices keep their ticks in real time
     rows = {r["policy"]: r for r in doc["policies"]}
     assert list(rows) == ["fixed", "paper"]
     for r in rows.values():

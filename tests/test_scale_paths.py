@@ -251,3 +251,17 @@ def test_a_vehicle_takes_only_each_vrus_newest_psm_of_a_tick() -> None:
     assert veh.skipped_stale == 1
     assert veh.neighbours["p1"].t_s == pytest.approx(0.2)  # the newest, not the last in the batch
     assert veh.neighbours["p2"].t_s == pytest.approx(0.15)
+
+
+def test_bench_device_cold_sweep_writes_its_numbers(tmp_path) -> None:
+    import json
+
+    from deploy.bench_device import main
+
+    out = tmp_path / "bench.json"
+    assert main(["--scenario", "outdoor-straight", "--seconds", "0.5", "--cold", "2", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["cold_mb"] == 2
+    assert set(res["per_tick_ms"]) == {"phone", "vehicle"}
+    assert all(v["ticks"] == 5 and v["mean"] > 0 for v in res["per_tick_ms"].values())
+    assert main(["--scenario", "outdoor-straight", "--cold", "-1"]) == 2

@@ -119,7 +119,12 @@ class ContextParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     # proposed PowerConfig additions
     stationary_accel_std_mps2: float = 0.15  # a phone on a table: < 0.05; walking: ~1-3
     stationary_window_s: float = 1.0
-    exit_dwell_s: float = 0.3  # every detector leaves after 3 failing 100 ms ticks
+    exit_dwell_s: float = 0.3  # the detectors leave after 3 failing 100 ms ticks...
+    # ...except "stationary", which leaves on the first tick that shows motion: a phone is
+    # silent while stationary, and a pedestrian who steps off a kerb is the very case the
+    # application exists for (with 0.3 s, a vehicle's imminent warning for a pedestrian who
+    # waited at the kerb came 0.55 s after the reference's in the 400-pedestrian study)
+    stationary_exit_dwell_s: float = 0.0
     in_vehicle_min_speed_mps: float = 5.0
     in_vehicle_match_range_m: float = 5.0
     in_vehicle_speed_tol_mps: float = 1.5
@@ -132,6 +137,7 @@ class ContextParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
             "in_vehicle_dwell_s",
             "no_vehicle_dwell_s",
             "exit_dwell_s",
+            "stationary_exit_dwell_s",
         ):
             if getattr(self, name) < 0.0:
                 raise ConfigError(f"context: {name} must be >= 0, got {getattr(self, name)}")
@@ -210,7 +216,7 @@ class StationaryDetector:
 
     def __init__(self, params: ContextParams) -> None:
         self.params = params
-        self._dwell = DwellDetector(params.stationary_dwell_s, params.exit_dwell_s)
+        self._dwell = DwellDetector(params.stationary_dwell_s, params.stationary_exit_dwell_s)
         self._samples: deque[tuple[float, float, float]] = deque()
 
     @property
