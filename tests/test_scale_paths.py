@@ -265,3 +265,38 @@ def test_bench_device_cold_sweep_writes_its_numbers(tmp_path) -> None:
     assert set(res["per_tick_ms"]) == {"phone", "vehicle"}
     assert all(v["ticks"] == 5 and v["mean"] > 0 for v in res["per_tick_ms"].values())
     assert main(["--scenario", "outdoor-straight", "--cold", "-1"]) == 2
+
+
+def test_scalar_geodesy_and_vehicle_situation_equal_their_vectorised_twins() -> None:
+    from v2p_mesh import geodesy
+    from v2p_mesh.congestion import PaperPolicy, PolicyParams
+    from v2p_mesh.context import relative_kinematics, relative_rows
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        lat0, lon0, h0 = rng.uniform(-80, 80), rng.uniform(-180, 180), rng.uniform(-50, 500)
+        lat, lon, h = lat0 + rng.uniform(-0.05, 0.05), lon0 + rng.uniform(-0.05, 0.05), rng.uniform(-50, 500)
+        one = geodesy.geodetic_to_enu(lat, lon, h, lat0, lon0, h0)
+        arr = geodesy.geodetic_to_enu(np.array([lat]), np.array([lon]), np.array([h]), lat0, lon0, h0)
+        assert np.allclose(one, [float(np.ravel(a)[0]) for a in arr], atol=1e-6, rtol=0)
+    policy = PaperPolicy(PolicyParams(), rng)
+    def obs(i: int, de: float, dn: float, speed: float, heading: float | None, age: float) -> Observation:
+        return Observation(device_id=f"v{i}", kind="vehicle", t_s=10.0 - age,
+                           lat_deg=39.648 + dn / 111_000, lon_deg=-79.969 + de / 85_500,
+                           speed_mps=speed, heading_deg=heading)
+    seen_relevant = 0
+    for _ in range(300):
+        own = obs(99, 0.0, 0.0, float(rng.uniform(0, 2)), float(rng.uniform(0, 360)), 0.0)
+        vehicles = [obs(i, *rng.uniform(-600, 600, 2), float(rng.uniform(0, 30)),
+                        None if rng.random() < 0.1 else float(rng.uniform(0, 360)), float(rng.uniform(0, 0.3)))
+                    for i in range(int(rng.integers(1, 9)))]
+        pos, vel = relative_kinematics(own, vehicles, 10.0)
+        rows = relative_rows(own, vehicles, 10.0)
+        assert np.allclose(pos, [r[:2] for r in rows]) and np.allclose(vel, [r[2:] for r in rows])
+        small = policy._vehicle_situation_small(10.0, own, vehicles)
+        # the vectorised path, as it runs for more than 8 vehicles
+        big = PaperPolicy._vehicle_situation(policy, 10.0, own, vehicles * 9)
+        assert small[0] == pytest.approx(big[0]) and small[1] == pytest.approx(big[1])
+        assert 9 * small[2] == big[2]
+        seen_relevant += small[0] >= 0
+    assert 30 < seen_relevant < 270  # both outcomes are exercised

@@ -35,7 +35,7 @@ import msgspec
 import numpy as np
 
 from v2p_mesh.config import ChannelConfig, CongestionConfig
-from v2p_mesh.context import Context, heading_difference_deg, relative_kinematics
+from v2p_mesh.context import Context, heading_difference_deg, relative_kinematics, relative_rows
 from v2p_mesh.errors import ConfigError
 from v2p_mesh.observation import Observation
 
@@ -834,6 +834,8 @@ class PaperPolicy:
         p = self.params.paper
         if not vehicles:
             return -1.0, 0.0, 0
+        if len(vehicles) <= 8:
+            return self._vehicle_situation_small(now_s, own, vehicles)
         pos, vel = relative_kinematics(own, vehicles, now_s)
         dist = np.hypot(pos[:, 0], pos[:, 1])
         safe = np.maximum(dist, 1e-9)
@@ -851,6 +853,32 @@ class PaperPolicy:
         u_t = np.clip((p.far_tta_s - tta) / span_t, 0.0, 1.0)
         u = float(np.max(np.maximum(u_d, u_t)[relevant]))
         return u, float(np.max(dist[relevant])), n_in_range
+
+    def _vehicle_situation_small(
+        self, now_s: float, own: Observation, vehicles: Sequence[Observation]
+    ) -> tuple[float, float, int]:
+        """``_vehicle_situation`` for a handful of vehicles, in plain floats."""
+        p = self.params.paper
+        u_best, far, n_in_range, any_relevant = -math.inf, -math.inf, 0, False
+        span_d = max(p.approach_range_m - p.near_distance_m, 1e-9)
+        span_t = max(p.far_tta_s - p.near_tta_s, 1e-9)
+        for e, n, ve, vn in relative_rows(own, vehicles, now_s):
+            dist = math.hypot(e, n)
+            range_rate = (e * ve + n * vn) / max(dist, 1e-9)
+            closing = range_rate < -p.min_closing_mps
+            tta = dist / max(-range_rate, 1e-9) if closing else math.inf
+            if dist <= p.approach_range_m:
+                n_in_range += 1
+            if not ((closing and (dist <= p.approach_range_m or tta <= p.approach_tta_s)) or dist <= p.near_range_m):
+                continue
+            any_relevant = True
+            u_d = min(1.0, max(0.0, (p.approach_range_m - dist) / span_d))
+            u_t = min(1.0, max(0.0, (p.far_tta_s - tta) / span_t))
+            u_best = max(u_best, u_d, u_t)
+            far = max(far, dist)
+        if not any_relevant:
+            return -1.0, 0.0, n_in_range
+        return u_best, far, n_in_range
 
     def _crowd(
         self, now_s: float, own: Observation, vrus: Sequence[Observation], dist_m: np.ndarray

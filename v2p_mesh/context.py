@@ -48,21 +48,8 @@ def relative_kinematics(
     if len(others) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2))
     if len(others) <= 8:  # a handful of devices (vehicles, a policy's last message): scalar maths
-        ov1 = _velocity(origin)
-        dt1 = t_s - origin.t_s
-        ove, ovn = float(ov1[0]), float(ov1[1])
-        prow, vrow = [], []
-        for o in others:
-            e, n, _u = geodetic_to_enu(o.lat_deg, o.lon_deg, 0.0, origin.lat_deg, origin.lon_deg, 0.0)
-            if o.heading_deg is None:
-                ve = vn = 0.0
-            else:
-                h1 = math.radians(o.heading_deg)
-                ve, vn = math.sin(h1) * o.speed_mps, math.cos(h1) * o.speed_mps
-            age1 = t_s - o.t_s
-            prow.append((e + ve * age1 - ove * dt1, n + vn * age1 - ovn * dt1))  # type: ignore[operator]
-            vrow.append((ve - ove, vn - ovn))
-        return np.array(prow, dtype=float), np.array(vrow, dtype=float)
+        rows = relative_rows(origin, others, t_s)
+        return (np.array([r[:2] for r in rows], dtype=float), np.array([r[2:] for r in rows], dtype=float))
     nan = math.nan
     rows = np.array(
         [
@@ -89,6 +76,31 @@ def relative_kinematics(
     ov = _velocity(origin)
     pos = pos - ov * (t_s - origin.t_s)
     return pos, vel - ov
+
+
+def relative_rows(
+    origin: Observation, others: Sequence[Observation], t_s: float
+) -> list[tuple[float, float, float, float]]:
+    """``relative_kinematics`` for a handful of devices, as (east, north, v_east, v_north)
+    tuples: plain floats, no numpy (for a few devices its per-call cost was the tick's)."""
+    if origin.heading_deg is None:
+        ove = ovn = 0.0
+    else:
+        h0 = math.radians(origin.heading_deg)
+        ove, ovn = math.sin(h0) * origin.speed_mps, math.cos(h0) * origin.speed_mps
+    dt1 = t_s - origin.t_s
+    lat0, lon0 = origin.lat_deg, origin.lon_deg
+    out = []
+    for o in others:
+        e, n, _u = geodetic_to_enu(o.lat_deg, o.lon_deg, 0.0, lat0, lon0, 0.0)
+        if o.heading_deg is None:
+            ve = vn = 0.0
+        else:
+            h1 = math.radians(o.heading_deg)
+            ve, vn = math.sin(h1) * o.speed_mps, math.cos(h1) * o.speed_mps
+        age1 = t_s - o.t_s
+        out.append((e + ve * age1 - ove * dt1, n + vn * age1 - ovn * dt1, ve - ove, vn - ovn))  # type: ignore[operator]
+    return out
 
 
 def _velocity(o: Observation) -> np.ndarray:
@@ -207,6 +219,12 @@ class DwellDetector:
         return self.active
 
 
+def _pstd(values: Sequence[float]) -> float:
+    """Population standard deviation (numpy's ``std``) of a short window, in plain floats."""
+    m = math.fsum(values) / len(values)
+    return math.sqrt(math.fsum((v - m) * (v - m) for v in values) / len(values))
+
+
 class StationaryDetector:
     """No gyro or accelerometer variation: rolling std of yaw rate and accel magnitude below thresholds.
 
@@ -231,10 +249,9 @@ class StationaryDetector:
             self._samples.popleft()
         if len(self._samples) < 2:
             return False
-        arr = np.asarray(self._samples)
-        return bool(
-            arr[:, 1].std() < self.params.stationary_gyro_std_dps
-            and arr[:, 2].std() < self.params.stationary_accel_std_mps2
+        return (
+            _pstd([g for _t, g, _a in self._samples]) < self.params.stationary_gyro_std_dps
+            and _pstd([a for _t, _g, a in self._samples]) < self.params.stationary_accel_std_mps2
         )
 
     def step(self, now_s: float, gyro_dps: float, accel_mps2: float) -> bool:
@@ -312,8 +329,11 @@ class NoVehiclesDetector:
             return True
         if own is None:
             return False
+        limit = self.params.no_vehicle_range_m
+        if len(vehicles) <= 8:
+            return all(math.hypot(r[0], r[1]) > limit for r in relative_rows(own, vehicles, now_s))
         pos, _ = relative_kinematics(own, vehicles, now_s)
-        return bool(np.all(np.hypot(pos[:, 0], pos[:, 1]) > self.params.no_vehicle_range_m))
+        return bool(np.all(np.hypot(pos[:, 0], pos[:, 1]) > limit))
 
     def step(self, now_s: float, own: Observation | None, vehicles: Sequence[Observation]) -> bool:
         return self._dwell.update(now_s, self.condition(now_s, own, vehicles))
