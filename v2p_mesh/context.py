@@ -83,24 +83,24 @@ def relative_rows(
 ) -> list[tuple[float, float, float, float]]:
     """``relative_kinematics`` for a handful of devices, as (east, north, v_east, v_north)
     tuples: plain floats, no numpy (for a few devices its per-call cost was the tick's)."""
-    if origin.heading_deg is None:
-        ove = ovn = 0.0
-    else:
-        h0 = math.radians(origin.heading_deg)
-        ove, ovn = math.sin(h0) * origin.speed_mps, math.cos(h0) * origin.speed_mps
+    ove, ovn = _velocity_en(origin)
     dt1 = t_s - origin.t_s
     lat0, lon0 = origin.lat_deg, origin.lon_deg
     out = []
     for o in others:
         e, n, _u = geodetic_to_enu(o.lat_deg, o.lon_deg, 0.0, lat0, lon0, 0.0)
-        if o.heading_deg is None:
-            ve = vn = 0.0
-        else:
-            h1 = math.radians(o.heading_deg)
-            ve, vn = math.sin(h1) * o.speed_mps, math.cos(h1) * o.speed_mps
+        ve, vn = _velocity_en(o)
         age1 = t_s - o.t_s
         out.append((e + ve * age1 - ove * dt1, n + vn * age1 - ovn * dt1, ve - ove, vn - ovn))  # type: ignore[operator]
     return out
+
+
+def _velocity_en(o: Observation) -> tuple[float, float]:
+    """East and north velocity (m/s); a device with no heading is taken as not moving."""
+    if o.heading_deg is None:
+        return 0.0, 0.0
+    h = math.radians(o.heading_deg)
+    return math.sin(h) * o.speed_mps, math.cos(h) * o.speed_mps
 
 
 def _velocity(o: Observation) -> np.ndarray:
