@@ -75,8 +75,10 @@ def group_argv(plan: Plan, i: int, run_id: str, run_dir: Path, lifetime_s: float
 
 
 def lifetime_s(plan: Plan) -> float:
-    """How long any service may live: coming up, the scenario, and a margin to finish."""
-    return plan.start_timeout_s + float(plan.scenario.duration_s) + LIFETIME_MARGIN_S
+    """How long any service may live (wall s): coming up, the scenario (time-dilated: longer
+    on the wall), and a margin to finish."""
+    return (plan.start_timeout_s + float(plan.scenario.duration_s) * plan.scenario.time_dilation
+            + LIFETIME_MARGIN_S)
 
 
 # ---------------------------------------------------------------- processes
@@ -232,7 +234,7 @@ def up(topology: str | os.PathLike[str], state_path: Path = DEFAULT_STATE, scena
         "topology": topo.name, "run_id": run_id, "run_dir": str(run), "control_dir": str(control_dir),
         "control": [r.control for r in plan.routers], "status": "starting", "started_at": t0,
         "scenario": plan.scenario.name, "duration_s": plan.scenario.duration_s,
-        "devices": plan.device_ids, "lifetime_s": life, "services": [],
+        "time_dilation": plan.scenario.time_dilation, "devices": plan.device_ids, "lifetime_s": life, "services": [],
     }
     write_state(state_path, state)
     say(f"v2p up {topo.name}: {len(plan.routers)} router(s), {len(plan.shapers)} shaper(s), "
@@ -279,7 +281,10 @@ def up(topology: str | os.PathLike[str], state_path: Path = DEFAULT_STATE, scena
         raise
     state["status"] = "up"
     write_state(state_path, state)
-    say(f"  all {len(plan.device_ids)} devices up; the scenario starts in 1 s and runs {plan.scenario.duration_s:g} s")
+    dilated = (f" (time-dilated x{plan.scenario.time_dilation:g}: {plan.scenario.duration_s * plan.scenario.time_dilation:g} s "
+               "on the wall)") if plan.scenario.time_dilation != 1.0 else ""
+    say(f"  all {len(plan.device_ids)} devices up; the scenario starts in 1 s and runs {plan.scenario.duration_s:g} s"
+        + dilated)
     return state
 
 
@@ -555,7 +560,8 @@ def down_main(argv: Sequence[str]) -> int:
     state = read_state(path)
     wait = 0.0
     if a.wait and state is not None and state.get("start_ns"):
-        wait = max(0.0, (state["start_ns"] - time.time_ns()) / 1e9 + state["duration_s"] + 15.0)
+        wall_s = state["duration_s"] * state.get("time_dilation", 1.0)
+        wait = max(0.0, (state["start_ns"] - time.time_ns()) / 1e9 + wall_s + 15.0)
     rep = down(path, plots=not a.no_plots, wait_s=wait)
     if rep is None:
         print("down: nothing running")

@@ -83,7 +83,8 @@ def cpu_seconds(pids: Sequence[int]) -> dict[int, float]:
 
 
 def sample_step(state: dict[str, Any], hold_s: float, tick: Callable[[float], None] | None = None) -> dict[str, Any]:
-    """CPU (per service and per device process) over the hold and PSS at its middle."""
+    """CPU (per service and per device process) over the hold and PSS at its middle; the
+    hold is in wall seconds (a time-dilated hold lasts longer on the wall)."""
     start = state["start_ns"] / 1e9
     t_a, t_mid, t_b = start + min(1.0, 0.2 * hold_s), start + 0.5 * hold_s, start + max(0.8 * hold_s, hold_s - 0.5)
 
@@ -204,11 +205,13 @@ def run_step(topology: str, n: int, hold_s: float, out: Path, scenario_overrides
     try:
         up_s = time.monotonic() - t0
 
-        def tick(t: float) -> None:
-            say(f"  N={n}: holding {min(t, hold_s):4.1f}/{hold_s:g} s")
+        dilation = state.get("time_dilation", 1.0)
 
-        sampled = sample_step(state, hold_s, tick)
-        wait = (state["start_ns"] - time.time_ns()) / 1e9 + hold_s + 20.0
+        def tick(t: float) -> None:
+            say(f"  N={n}: holding {min(t / dilation, hold_s):4.1f}/{hold_s:g} s")
+
+        sampled = sample_step(state, hold_s * dilation, tick)
+        wait = (state["start_ns"] - time.time_ns()) / 1e9 + hold_s * dilation + 20.0
         compose.down(state_path, plots=False, report=False, wait_s=max(0.0, wait))
     finally:
         compose.down(state_path, report=False)

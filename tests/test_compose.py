@@ -62,6 +62,9 @@ def test_service_commands_follow_the_launcher(tmp_path: Path) -> None:
     plan = resolve(topo, ["duration_s=20"], control_dir=tmp_path)
     life = compose.lifetime_s(plan)
     assert life == plan.start_timeout_s + 20 + compose.LIFETIME_MARGIN_S
+    # a time-dilated scenario lives longer on the wall
+    slow = resolve(topo, ["duration_s=20", "time_dilation=3"], control_dir=tmp_path)
+    assert compose.lifetime_s(slow) == plan.start_timeout_s + 60 + compose.LIFETIME_MARGIN_S
     ra = compose.router_argv(plan, 0, life)
     assert ra[:4] == ["ip", "netns", "exec", "v2p-a"] and ra[4:8] == ["timeout", "-k", "10", f"{life:.0f}"]
     assert ra[ra.index("--connect") + 1] == "tcp/10.9.9.9:7447"
