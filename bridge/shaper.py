@@ -272,10 +272,15 @@ class Shaper:
 
     # -- one quantum -------------------------------------------------------------------------
     def step(self, now_ns: int) -> None:
+        started = self.start_ns is not None
         self.poll_control()
         if self.start_ns is None:
             for sub in self._subs:
                 sub.drain()  # nothing is on the air before tick 0
+            return
+        if not started:
+            # ``now_ns`` was read before the start was known: on a time-dilated run it is
+            # still the wall's. The next step reads the run's own clock.
             return
         t0 = time.perf_counter()
         c0 = time.thread_time()

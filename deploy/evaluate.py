@@ -73,10 +73,11 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--shapers", type=int, default=1, help="shaper processes per run")
     c.add_argument(
         "--time-dilation",
-        default="auto",
+        default=None,
         metavar="D|auto",
         help="run each emulation D times slower than the wall so this machine keeps every device's "
-        "ticks (default auto: 1 where the devices fit in real time, more where they do not)",
+        "ticks (default: a --set time_dilation or the scenario's own, else auto: 1 where the devices "
+        "fit in real time, more where they do not)",
     )
     c.add_argument(
         "--start-timeout",
@@ -162,7 +163,11 @@ def congestion(args: argparse.Namespace) -> int:
     )
     # the first policy's scenario checks the overrides before anything starts
     scenario = load_scenario(args.scenario, ev.policy_overrides(policies[0]) + common)
-    dilation = parse_dilation(args.time_dilation, len(scenario.devices), len(os.sched_getaffinity(0)))
+    chosen = args.time_dilation
+    if chosen is None:
+        given = scenario.time_dilation != 1.0 or any(o.startswith("time_dilation=") for o in common)
+        chosen = str(scenario.time_dilation) if given else "auto"
+    dilation = parse_dilation(chosen, len(scenario.devices), len(os.sched_getaffinity(0)))
     if dilation != scenario.time_dilation:
         common.append(f"time_dilation={dilation:g}")
         scenario = load_scenario(args.scenario, ev.policy_overrides(policies[0]) + common)
@@ -214,13 +219,12 @@ def congestion(args: argparse.Namespace) -> int:
         if args.reuse and (run_dir / "report.json").exists():
             _say(f"[{i}/{len(policies)}] policy {policy}: reusing {run_dir}")
             report = json.loads((run_dir / "report.json").read_text())
-            if (report.get("devices"), report.get("duration_s")) != (
-                len(scenario.devices),
-                scenario.duration_s,
-            ):
+            held = (report.get("devices"), report.get("duration_s"), report.get("time_dilation", 1.0))
+            if held != (len(scenario.devices), scenario.duration_s, scenario.time_dilation):
                 raise ConfigError(
-                    f"--reuse: {run_dir} holds a run of {report.get('devices')} devices for "
-                    f"{report.get('duration_s')} s, not {len(scenario.devices)} for {scenario.duration_s:g} s"
+                    f"--reuse: {run_dir} holds a run of {held[0]} devices for {held[1]} s at time "
+                    f"dilation {held[2]}, not {len(scenario.devices)} for {scenario.duration_s:g} s at "
+                    f"{scenario.time_dilation:g}"
                 )
         else:
             _say(f"[{i}/{len(policies)}] policy {policy}: running into {run_dir}")

@@ -216,7 +216,8 @@ def run_step(topology: str, n: int, hold_s: float, out: Path, scenario_overrides
     finally:
         compose.down(state_path, report=False)
     metrics = step_metrics(Path(state["run_dir"]), n, hold_s)
-    return {**metrics, "startup_s": round(up_s, 2), **sampled}
+    # rates are per scenario second, CPU per wall second
+    return {**metrics, "time_dilation": state.get("time_dilation", 1.0), "startup_s": round(up_s, 2), **sampled}
 
 
 def ramp(topology: str, steps: Sequence[int], hold_s: float, out: Path, knee_miss: float = 0.01,

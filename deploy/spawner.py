@@ -34,8 +34,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="scenario duration in seconds (same as --set duration_s=S)")
     p.add_argument("--time-dilation", metavar="D|auto",
                    help="run the whole emulation D times slower than the wall, to emulate D times the load "
-                        "this machine can in real time (same as --set time_dilation=D; default 1); auto: "
-                        "what the device count needs on this machine's cores")
+                        "this machine can in real time (same as --set time_dilation=D; default: the scenario's, "
+                        "1 in the bundled ones); auto: what the device count needs on this machine's cores")
     p.add_argument("--out", metavar="DIR", help="report directory (default: runs/<scenario>-<time>)")
     p.add_argument("--router", action="append", default=[], metavar="ENDPOINT",
                    help="use this running router instead of starting one (repeatable)")

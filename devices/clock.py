@@ -19,6 +19,7 @@ the clock skips to the next future deadline instead of bursting to catch up.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -67,9 +68,16 @@ class Timebase:
         """How long ``emulated_s`` of emulated time takes on the wall."""
         return emulated_s * self.dilation
 
-    def sleep(self, emulated_ns: int) -> None:
-        if emulated_ns > 0:
-            time.sleep(emulated_ns * self.dilation / 1e9)
+    def sleep(self, emulated_ns: int, stop: threading.Event | None = None) -> None:
+        """Sleep this long in emulated time (before the epoch is known emulated time is
+        the wall's); with ``stop``, wake early when it is set (a dilated tick can be long)."""
+        if emulated_ns <= 0:
+            return
+        wall_s = emulated_ns * (self.dilation if self.epoch_ns is not None else 1.0) / 1e9
+        if stop is None:
+            time.sleep(wall_s)
+        else:
+            stop.wait(wall_s)
 
 
 @dataclass
@@ -78,6 +86,7 @@ class TickClock:
     start_ns: int  # tick 0 (time.time_ns of the run's start), shared by every device of a run
     phase_s: float = 0.0  # this device's offset within the period (real radios are not aligned)
     timebase: Timebase = field(default_factory=Timebase)
+    stop: threading.Event | None = None  # set: the wait ends at once
     ticks: int = 0
     missed: int = 0
     _k: int = field(default=0, repr=False)
@@ -94,7 +103,7 @@ class TickClock:
         target = self.deadline_ns(self._k)
         now = self.timebase.now_ns()
         if now < target:
-            self.timebase.sleep(target - now)
+            self.timebase.sleep(target - now, self.stop)
         else:
             late = (now - target) / 1e9
             if late > self.period_s:

@@ -116,6 +116,7 @@ class DeviceRuntime:
         self._seq = 0
         self.cpu_share: float | None = None
         self.tick_cpu_s = 0.0  # the main thread's CPU inside ticks (the bench's figure, for real)
+        self.ticks_run = 0
         self._tx_keys: dict[tuple[str, str], str] = {}
         self._ctl = transport.subscribe(keys.control_key(run_id), capacity=64)
 
@@ -186,7 +187,7 @@ class DeviceRuntime:
 
     # -- main loop ---------------------------------------------------------------------------
     def run(self, start_ns: int) -> None:
-        self.clock = clock = TickClock(self.period_s, start_ns, self.phase_s, self.timebase)
+        self.clock = clock = TickClock(self.period_s, start_ns, self.phase_s, self.timebase, self.stop_event)
         self.logic.start_ns = start_ns
         cpu0, wall0 = time.process_time(), time.monotonic()
         thread_time = time.thread_time
@@ -194,10 +195,13 @@ class DeviceRuntime:
             _k, t_s = clock.wait()
             if t_s > self.duration_s:
                 break
+            if self.stop_event.is_set():
+                break
             c0 = thread_time()
             self._poll_control()
             self.tick(t_s)
             self.tick_cpu_s += thread_time() - c0
+            self.ticks_run += 1
         self._drain()
         # every thread of the process (zenoh's included), per second of the run
         self.cpu_share = (time.process_time() - cpu0) / max(time.monotonic() - wall0, 1e-9)
@@ -242,7 +246,7 @@ class DeviceRuntime:
             "ticks": clock.ticks if clock else 0,
             "ticks_missed": clock.missed if clock else 0,
             "cpu_share": None if self.cpu_share is None else round(self.cpu_share, 5),
-            "tick_cpu_ms": round(1e3 * self.tick_cpu_s / clock.ticks, 4) if clock and clock.ticks else None,
+            "tick_cpu_ms": round(1e3 * self.tick_cpu_s / self.ticks_run, 4) if self.ticks_run else None,
         }
         out.update(self.logic.stats())
         return out

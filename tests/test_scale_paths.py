@@ -300,3 +300,37 @@ def test_scalar_geodesy_and_vehicle_situation_equal_their_vectorised_twins() -> 
         assert 9 * small[2] == big[2]
         seen_relevant += small[0] >= 0
     assert 30 < seen_relevant < 270  # both outcomes are exercised
+
+
+def test_the_shaper_step_that_learns_the_start_resolves_nothing() -> None:
+    import json
+
+    sh, bus, sc = _tick_shaper()
+    sh.start_ns = None
+    start = 1_000_000_000_000
+    bus.publish(keys.control_key("run"), json.dumps({"cmd": "start", "start_ns": start}).encode())
+    # on a time-dilated run this step's clock was read before the start was known: the wall's
+    sh.step(start + 5_000_000_000)
+    assert sh.start_ns == start and sh._last_until_s == 0.0
+    sh.step(start + 40_000_000)  # the next step runs on the run's own clock
+    assert 0.0 < sh._last_until_s < 0.04
+
+
+def test_a_dilated_sleep_is_the_walls_before_the_epoch_and_ends_on_stop(monkeypatch: pytest.MonkeyPatch) -> None:
+    import threading
+    import time
+
+    from devices.clock import Timebase
+
+    slept: list[float] = []
+    monkeypatch.setattr(time, "sleep", slept.append)
+    tb = Timebase(4.0)
+    tb.sleep(10_000_000)
+    tb.epoch_ns = 1
+    tb.sleep(10_000_000)
+    assert slept == [pytest.approx(0.01), pytest.approx(0.04)]
+    stop = threading.Event()
+    stop.set()
+    t0 = time.monotonic()
+    tb.sleep(5_000_000_000, stop)  # 20 s of wall, cut short
+    assert time.monotonic() - t0 < 1.0 and len(slept) == 2

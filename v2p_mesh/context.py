@@ -221,8 +221,11 @@ class DwellDetector:
 
 def _pstd(values: Sequence[float]) -> float:
     """Population standard deviation (numpy's ``std``) of a short window, in plain floats."""
-    m = math.fsum(values) / len(values)
-    return math.sqrt(math.fsum((v - m) * (v - m) for v in values) / len(values))
+    try:
+        m = math.fsum(values) / len(values)
+        return math.sqrt(math.fsum((v - m) * (v - m) for v in values) / len(values))
+    except (ValueError, OverflowError):  # infinities or overflow: numpy would give nan or inf
+        return math.nan
 
 
 class StationaryDetector:
