@@ -48,8 +48,8 @@ def relative_kinematics(
     if len(others) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2))
     if len(others) <= 8:  # a handful of devices (vehicles, a policy's last message): scalar maths
-        rows = relative_rows(origin, others, t_s)
-        return (np.array([r[:2] for r in rows], dtype=float), np.array([r[2:] for r in rows], dtype=float))
+        few = relative_rows(origin, others, t_s)
+        return (np.array([r[:2] for r in few], dtype=float), np.array([r[2:] for r in few], dtype=float))
     nan = math.nan
     rows = np.array(
         [
