@@ -130,7 +130,7 @@ def main(argv: Sequence[str]) -> int:
     (out / "bench.json").write_text(json.dumps(result, indent=2))
     print(f"congestion study: {result['devices']} device processes up in {result['startup_s']} s")
     if dilation != 1.0:
-        print(f"  time dilation       x{dilation:g} (10 Hz emulated = {10 / dilation:g} Hz on the wall; "
+        print(f"  time dilation       x{dilation:g} (10 Hz emulated = {10 / dilation:.3g} Hz on the wall; "
               "rates below per wall second, latency in emulated ms)")
     print(f"  tick miss ratio     {100 * (result['tick_miss_ratio'] or 0):.2f} %")
     print(f"  through the router  {result['tx_per_s']:.0f} tx/s in, {result['deliveries_per_s']:.0f} deliveries/s out "

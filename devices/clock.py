@@ -28,14 +28,17 @@ from v2p_mesh.errors import ConfigError
 # devices one core keeps on their real-time ticks in the congestion study (measured with
 # ``v2p loadtest``: 200 devices on 2 cores miss 0.26 % of their ticks, 250 miss 4.6 %)
 REALTIME_DEVICES_PER_CORE = 100
+# headroom over that capacity once dilated: without it, the round-up to a half was all the
+# margin, and the tick misses grew with the crowd (x4.5 for 804 devices: 0.97 %)
+AUTO_MARGIN = 1.15
 
 
 def auto_dilation(devices: int, cores: int) -> float:
     """A time dilation that lets ``devices`` keep their ticks on ``cores`` cores: 1 where
-    they fit in real time, else their excess over the measured capacity, rounded up to a
-    half (an estimate: a run's report says whether its ticks were kept)."""
+    they fit in real time, else their excess over the measured capacity with 15 % headroom,
+    rounded up to a half (an estimate: a run's report says whether its ticks were kept)."""
     excess = devices / (REALTIME_DEVICES_PER_CORE * max(1, cores))
-    return 1.0 if excess <= 1.0 else math.ceil(excess * 2.0) / 2.0
+    return 1.0 if excess <= 1.0 else math.ceil(excess * AUTO_MARGIN * 2.0) / 2.0
 
 
 def parse_dilation(text: str, devices: int, cores: int) -> float:

@@ -145,7 +145,9 @@ def test_auto_dilation_follows_the_measured_real_time_capacity() -> None:
     assert auto_dilation(200, 2) == 1.0
     assert auto_dilation(404, 2) == 2.5
     assert auto_dilation(404, 8) == 1.0
-    assert auto_dilation(1000, 1) == 10.0
+    assert auto_dilation(604, 2) == 3.5
+    assert auto_dilation(804, 2) == 5.0
+    assert auto_dilation(1000, 1) == 11.5
     assert parse_dilation("auto", 404, 2) == 2.5
     assert parse_dilation("3", 10, 2) == 3.0
     for bad in ("0.5", "101", "nan", "soon"):
