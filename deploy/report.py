@@ -120,13 +120,22 @@ def write_report(out: Path, report: dict[str, Any]) -> None:
     tmp.replace(out / "report.json")
 
 
+OVERLOAD_TICK_MISS = 0.01  # above this share of missed ticks a run is flagged as overloaded
+
+
 def print_summary(report: dict[str, Any]) -> None:
     lat = report.get("latency_ms") or {}
+    dilation = report.get("time_dilation") or 1.0
     print(f"scenario {report['scenario']}: {report['devices']} devices, {report['duration_s']:g} s"
+          + (f" time-dilated x{dilation:g}" if dilation != 1.0 else "")
           + (" (interrupted)" if report.get("interrupted") else ""))
     print(f"  messages sent {report['messages_sent']}, received {report['messages_received']}, "
           f"tick misses {100 * (report['tick_miss_ratio'] or 0):.2f} %, latency p50 {lat.get('p50')} ms p99 {lat.get('p99')} ms, "
           f"PSS/device {report['pss_mb_per_device']} MB")
+    if (report.get("tick_miss_ratio") or 0) > OVERLOAD_TICK_MISS:
+        print(f"  WARNING: the devices missed {100 * report['tick_miss_ratio']:.1f} % of their ticks: this machine "
+              "could not keep up, so rates, latency and warnings are not the scenario's alone; "
+              "run again with --time-dilation auto")
     failures = report.get("device_failures") or []
     if failures:
         print(f"  WARNING: {len(failures)} device process(es) failed (first: {failures[0]}); see logs/devices.log")

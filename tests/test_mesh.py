@@ -199,3 +199,16 @@ def test_bad_scenario_and_options_give_one_line(tmp_path: Path) -> None:
         assert res.returncode != 0
         lines = res.stderr.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0], res.stderr
+
+
+def test_summary_flags_an_overloaded_run(capsys: pytest.CaptureFixture[str]) -> None:
+    from deploy.report import print_summary
+
+    base = {"scenario": "s", "devices": 404, "duration_s": 50.0, "messages_sent": 1, "messages_received": 1,
+            "latency_ms": {"p50": 1.0, "p99": 2.0}, "pss_mb_per_device": 11.0}
+    print_summary({**base, "tick_miss_ratio": 0.55})
+    out = capsys.readouterr().out
+    assert "missed 55.0 % of their ticks" in out and "--time-dilation auto" in out
+    print_summary({**base, "tick_miss_ratio": 0.002, "time_dilation": 2.5})
+    out = capsys.readouterr().out
+    assert "WARNING" not in out and "time-dilated x2.5" in out
