@@ -77,8 +77,7 @@ def group_argv(plan: Plan, i: int, run_id: str, run_dir: Path, lifetime_s: float
 def lifetime_s(plan: Plan) -> float:
     """How long any service may live (wall s): coming up, the scenario (time-dilated: longer
     on the wall), and a margin to finish."""
-    return (plan.start_timeout_s + float(plan.scenario.duration_s) * plan.scenario.time_dilation
-            + LIFETIME_MARGIN_S)
+    return plan.start_timeout_s + plan.scenario.wall_duration_s + LIFETIME_MARGIN_S
 
 
 # ---------------------------------------------------------------- processes
@@ -281,7 +280,7 @@ def up(topology: str | os.PathLike[str], state_path: Path = DEFAULT_STATE, scena
         raise
     state["status"] = "up"
     write_state(state_path, state)
-    dilated = (f" (time-dilated x{plan.scenario.time_dilation:g}: {plan.scenario.duration_s * plan.scenario.time_dilation:g} s "
+    dilated = (f" (time-dilated x{plan.scenario.time_dilation:g}: {plan.scenario.wall_duration_s:g} s "
                "on the wall)") if plan.scenario.time_dilation != 1.0 else ""
     say(f"  all {len(plan.device_ids)} devices up; the scenario starts in 1 s and runs {plan.scenario.duration_s:g} s"
         + dilated)

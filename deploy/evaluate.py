@@ -20,6 +20,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
 from devices.clock import parse_dilation
 from v2p_mesh.errors import ConfigError, V2PError
 
@@ -169,8 +171,8 @@ def congestion(args: argparse.Namespace) -> int:
         chosen = str(scenario.time_dilation) if given else "auto"
     dilation = parse_dilation(chosen, len(scenario.devices), len(os.sched_getaffinity(0)))
     if dilation != scenario.time_dilation:
-        common.append(f"time_dilation={dilation:g}")
-        scenario = load_scenario(args.scenario, ev.policy_overrides(policies[0]) + common)
+        common.append(f"time_dilation={dilation:g}")  # for every run's own scenario
+        scenario = msgspec.structs.replace(scenario, time_dilation=dilation)
     out = (
         Path(args.out)
         if args.out

@@ -202,10 +202,9 @@ def run_step(topology: str, n: int, hold_s: float, out: Path, scenario_overrides
     t0 = time.monotonic()
     state = compose.up(topology, state_path, [*scenario_overrides, f"duration_s={hold_s}"], topology_overrides,
                        devices=n, run_dir=step_dir / "run")
+    dilation = state.get("time_dilation", 1.0)
     try:
         up_s = time.monotonic() - t0
-
-        dilation = state.get("time_dilation", 1.0)
 
         def tick(t: float) -> None:
             say(f"  N={n}: holding {min(t / dilation, hold_s):4.1f}/{hold_s:g} s")
@@ -217,7 +216,7 @@ def run_step(topology: str, n: int, hold_s: float, out: Path, scenario_overrides
         compose.down(state_path, report=False)
     metrics = step_metrics(Path(state["run_dir"]), n, hold_s)
     # rates are per scenario second, CPU per wall second
-    return {**metrics, "time_dilation": state.get("time_dilation", 1.0), "startup_s": round(up_s, 2), **sampled}
+    return {**metrics, "time_dilation": dilation, "startup_s": round(up_s, 2), **sampled}
 
 
 def ramp(topology: str, steps: Sequence[int], hold_s: float, out: Path, knee_miss: float = 0.01,

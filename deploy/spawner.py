@@ -22,6 +22,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
 from deploy.services import Service, start_router
 from devices.clock import Timebase, parse_dilation
 from v2p_mesh.errors import ConfigError, TransportError
@@ -135,7 +137,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
     scenario = load_scenario(args.scenario, overrides)
     if getattr(args, "time_dilation", None) is not None:
         d = parse_dilation(args.time_dilation, len(scenario.devices), len(os.sched_getaffinity(0)))
-        scenario = load_scenario(args.scenario, [*overrides, f"time_dilation={d}"])
+        scenario = msgspec.structs.replace(scenario, time_dilation=d)
     asn_files = tuple(str(Path(f).resolve()) for f in args.asn)
     if asn_files:
         from v2p_mesh.j2735 import J2735Codec
@@ -285,7 +287,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
                           interrupted=interrupted, plots=not args.no_plots, exit_codes=exit_codes)
     report["services_cpu_s"] = services_cpu
     report["out"] = str(out)
-    run_s = scenario.duration_s * scenario.time_dilation if not interrupted else None  # wall s
+    run_s = scenario.wall_duration_s if not interrupted else None
     if run_s:
         report["services_cpu_share"] = {k: (round(v / run_s, 3) if v is not None else None)
                                         for k, v in services_cpu.items()}

@@ -67,10 +67,6 @@ class Timebase:
             return wall
         return epoch + int((wall - epoch) / self.dilation)
 
-    def wall_s(self, emulated_s: float) -> float:
-        """How long ``emulated_s`` of emulated time takes on the wall."""
-        return emulated_s * self.dilation
-
     def sleep(self, emulated_ns: int, stop: threading.Event | None = None) -> None:
         """Sleep this long in emulated time (before the epoch is known emulated time is
         the wall's); with ``stop``, wake early when it is set (a dilated tick can be long)."""

@@ -104,10 +104,7 @@ def _velocity_en(o: Observation) -> tuple[float, float]:
 
 
 def _velocity(o: Observation) -> np.ndarray:
-    if o.heading_deg is None:
-        return np.zeros(2)
-    h = math.radians(o.heading_deg)
-    return np.array((math.sin(h), math.cos(h))) * o.speed_mps
+    return np.array(_velocity_en(o))
 
 
 def heading_difference_deg(a_deg: float, b_deg: float) -> float:

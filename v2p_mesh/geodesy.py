@@ -152,14 +152,9 @@ def ecef_to_enu(
     h0_m: ArrayLike = 0.0,
 ) -> tuple[FloatOrArray, FloatOrArray, FloatOrArray]:
     """ECEF point(s) to east, north, up (m) about the origin (lat0, lon0, h0)."""
+    if _scalars(x, y, z, lat0_deg, lon0_deg, h0_m):
+        return _enu_scalar(float(x), float(y), float(z), _origin(lat0_deg, lon0_deg, h0_m))  # type: ignore[arg-type]
     x0, y0, z0 = geodetic_to_ecef(lat0_deg, lon0_deg, h0_m)
-    if _scalars(x, y, z, lat0_deg, lon0_deg):
-        dxs, dys, dzs = float(x) - x0, float(y) - y0, float(z) - z0  # type: ignore[arg-type,operator]
-        a0, o0 = math.radians(lat0_deg), math.radians(lon0_deg)  # type: ignore[arg-type]
-        sls, cls, sos, cos_ = math.sin(a0), math.cos(a0), math.sin(o0), math.cos(o0)
-        return (-sos * dxs + cos_ * dys,
-                -sls * cos_ * dxs - sls * sos * dys + cls * dzs,
-                cls * cos_ * dxs + cls * sos * dys + sls * dzs)
     dx, dy, dz = _arr(x) - x0, _arr(y) - y0, _arr(z) - z0
     sl, cl, so, co = _enu_basis(lat0_deg, lon0_deg)
     e = -so * dx + co * dy
@@ -202,33 +197,32 @@ def geodetic_to_enu(
     h0_m: ArrayLike = 0.0,
 ) -> tuple[FloatOrArray, FloatOrArray, FloatOrArray]:
     """WGS84 point(s) to east, north, up (m) about the origin (lat0, lon0, h0)."""
-    if _scalars(lat_deg, lon_deg, h_m, lat0_deg, lon0_deg, h0_m):
-        # one point about one origin, fused (the same arithmetic as the array path); the
-        # origin's part is kept for the next call, which is usually about the same origin
-        key = (lat0_deg, lon0_deg, h0_m)
-        terms = _origins.get(key)
-        if terms is None:
-            if len(_origins) >= 16:
-                _origins.clear()
-            terms = _origins[key] = _origin_terms(float(lat0_deg), float(lon0_deg), float(h0_m))  # type: ignore[arg-type]
-        x0, y0, z0, sl, cl, so, co = terms
-        la, lo, hh = math.radians(lat_deg), math.radians(lon_deg), float(h_m)  # type: ignore[arg-type]
-        sla, cla = math.sin(la), math.cos(la)
-        nn = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sla * sla)
-        dx = (nn + hh) * cla * math.cos(lo) - x0
-        dy = (nn + hh) * cla * math.sin(lo) - y0
-        dz = (nn * (1.0 - WGS84_E2) + hh) * sla - z0
-        return (-so * dx + co * dy,
-                -sl * co * dx - sl * so * dy + cl * dz,
-                cl * co * dx + cl * so * dy + sl * dz)
     x, y, z = geodetic_to_ecef(lat_deg, lon_deg, h_m)
     return ecef_to_enu(x, y, z, lat0_deg, lon0_deg, h0_m)
 
 
-def _origin_terms(lat0_deg: float, lon0_deg: float, h0_m: float) -> tuple[float, ...]:
-    x0, y0, z0 = geodetic_to_ecef(lat0_deg, lon0_deg, h0_m)
-    a0, o0 = math.radians(lat0_deg), math.radians(lon0_deg)
-    return (x0, y0, z0, math.sin(a0), math.cos(a0), math.sin(o0), math.cos(o0))  # type: ignore[return-value]
+def _origin(lat0_deg: float, lon0_deg: float, h0_m: float) -> tuple[float, ...]:
+    """An ENU origin's ECEF position and basis trigonometry, kept for the next calls
+    (a device's calls in a tick are about the same few origins)."""
+    key = (lat0_deg, lon0_deg, h0_m)
+    terms = _origins.get(key)
+    if terms is None:
+        if len(_origins) >= 16:
+            _origins.clear()
+        x0, y0, z0 = geodetic_to_ecef(float(lat0_deg), float(lon0_deg), float(h0_m))
+        a0, o0 = math.radians(lat0_deg), math.radians(lon0_deg)
+        terms = (x0, y0, z0, math.sin(a0), math.cos(a0), math.sin(o0), math.cos(o0))  # type: ignore[assignment]
+        _origins[key] = terms
+    return terms
+
+
+def _enu_scalar(x: float, y: float, z: float, origin: tuple[float, ...]) -> tuple[float, float, float]:
+    """One ECEF point to east, north, up about an origin from ``_origin``."""
+    x0, y0, z0, sl, cl, so, co = origin
+    dx, dy, dz = x - x0, y - y0, z - z0
+    return (-so * dx + co * dy,
+            -sl * co * dx - sl * so * dy + cl * dz,
+            cl * co * dx + cl * so * dy + sl * dz)
 
 
 _origins: dict[tuple[object, object, object], tuple[float, ...]] = {}  # the last few origins' terms

@@ -312,6 +312,11 @@ class Scenario(_Spec, frozen=True, kw_only=True):
                 return i
         raise ScenarioError(f"scenario {self.name}: no device {device_id!r}")
 
+    @property
+    def wall_duration_s(self) -> float:
+        """How long the scenario takes on the wall (longer when time-dilated)."""
+        return self.duration_s * self.time_dilation
+
     def find_device(self, device_id: str) -> tuple[int, DeviceSpec]:
         """(index, spec) of a device; ScenarioError if absent."""
         i = self.device_index(device_id)
