@@ -75,6 +75,14 @@ class ShaperStats:
 MAX_CATCH_UP = 100  # quanta settled one by one in a step before the rest goes in one window
 
 
+def _run_bounds(refs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where each run of equal values in ``refs`` starts, and how long it is."""
+    if not len(refs):
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    starts = np.flatnonzero(np.r_[True, refs[1:] != refs[:-1]])
+    return starts, np.diff(np.r_[starts, len(refs)])
+
+
 def _runs(refs: np.ndarray) -> tuple[list[int], np.ndarray]:
     """(the refs of each run of equal values, the run index of every element): pairs come
     frame by frame, so this is np.unique without the sort (a frame split over two runs
@@ -363,14 +371,13 @@ class Shaper:
         if len(refs) and bool(np.any(refs[1:] < refs[:-1])):
             order = np.argsort(refs, kind="stable")
             refs, rx, lat = refs[order], rx[order], lat[order]
-        starts = np.flatnonzero(np.r_[True, refs[1:] != refs[:-1]]) if len(refs) else np.zeros(0, np.int64)
+        starts, counts = _run_bounds(refs)
         delivered = set(refs[starts].tolist())
         for ref in np.asarray(res.frame_ref).tolist():
             if ref not in delivered:  # resolved, heard by nobody
                 self._frames.pop(int(ref), None)
         if len(refs) == 0:
             return
-        counts = np.diff(np.r_[starts, len(refs)])
         frame_lat = np.minimum.reduceat(lat, starts)
         t_tx = np.empty(len(starts), dtype=np.int64)
         refcount = self._refcount
@@ -404,8 +411,7 @@ class Shaper:
         of whose pairs is still waiting."""
         if not len(refs):
             return
-        starts = np.flatnonzero(np.r_[True, refs[1:] != refs[:-1]])
-        cnt = np.diff(np.r_[starts, len(refs)])
+        starts, cnt = _run_bounds(refs)
         refcount = self._refcount
         for ref, c in zip(refs[starts].tolist(), cnt.tolist(), strict=True):
             left = refcount.get(ref, 0) - c

@@ -26,7 +26,7 @@ from devices.runtime import Outgoing, StepResult
 from v2p_mesh import geohash
 from v2p_mesh.delivery import Received
 from v2p_mesh.errors import CodecError
-from v2p_mesh.geodesy import WGS84_A, WGS84_E2
+from v2p_mesh.geodesy import offset_small
 from v2p_mesh.histogram import Histogram
 from v2p_mesh.j2735 import (
     AccelerationSet4Way,
@@ -199,16 +199,8 @@ class _DeviceLogic:
         fix = has_gps_fix(self.spec, t_s)
         if fix:
             de, dn = self.gps.sample(t_s)
-            if de or dn:
-                # a GPS error of metres, from the true position with the local radii of
-                # curvature (within a millimetre of the full ENU -> ECEF -> WGS84 chain)
-                la = math.radians(lat_true)
-                s2 = math.sin(la) ** 2
-                w = math.sqrt(1.0 - WGS84_E2 * s2)
-                m_rad = WGS84_A * (1.0 - WGS84_E2) / (w * w * w)
-                n_rad = WGS84_A / w
-                lat_true += math.degrees(dn / m_rad)
-                lon_true += math.degrees(de / (n_rad * math.cos(la)))
+            if de or dn:  # a GPS error of metres from the true position
+                lat_true, lon_true = offset_small(lat_true, lon_true, de, dn)
             self._last_reported = (lat_true, lon_true)
         elif self._last_reported is None:
             self._last_reported = (lat_true, lon_true)

@@ -26,7 +26,7 @@ from v2p_mesh.delivery import (
     gather,
     receiver_slot,
 )
-from v2p_mesh.geodesy import WGS84_A, WGS84_E2, LocalFrame
+from v2p_mesh.geodesy import LocalFrame, offset_small
 from v2p_mesh.j2735 import PersonalSafetyMessage, default_codec
 from v2p_mesh.mobility import Track, state_at
 from v2p_mesh.observation import Observation
@@ -222,9 +222,7 @@ def test_gps_error_from_local_radii_matches_the_full_chain() -> None:
         lat, lon, _ = frame.to_geodetic(e, n, 0.0)
         lat2, lon2, _ = frame.to_geodetic(e + de, n + dn, 0.0)
         la = math.radians(lat)
-        w = math.sqrt(1.0 - WGS84_E2 * math.sin(la) ** 2)
-        lat_l = lat + math.degrees(dn / (WGS84_A * (1.0 - WGS84_E2) / w**3))
-        lon_l = lon + math.degrees(de / (WGS84_A / w * math.cos(la)))
+        lat_l, lon_l = offset_small(float(lat), float(lon), de, dn)
         err = math.hypot((lat_l - lat2) * 111_320, (lon_l - lon2) * 111_320 * math.cos(la))
         assert err < 1e-3
 

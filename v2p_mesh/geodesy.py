@@ -45,6 +45,7 @@ __all__ = [
     "geodetic_to_enu",
     "heading_from_enu",
     "meridian_radius_m",
+    "offset_small",
     "prime_vertical_radius_m",
 ]
 
@@ -68,6 +69,16 @@ def meridian_radius_m(lat_deg: ArrayLike) -> FloatOrArray:
     """Radius of curvature of the meridian, M(lat): metres per radian of latitude."""
     s = np.sin(np.radians(_arr(lat_deg)))
     return _out(WGS84_A * (1.0 - WGS84_E2) / (1.0 - WGS84_E2 * s * s) ** 1.5)[0]
+
+
+def offset_small(lat_deg: float, lon_deg: float, de_m: float, dn_m: float) -> tuple[float, float]:
+    """The point ``de_m`` east and ``dn_m`` north of (lat, lon), through the local radii of
+    curvature: within a millimetre of the ENU -> ECEF -> WGS84 chain for offsets of metres
+    (a GPS error), at a fraction of its cost."""
+    la = math.radians(lat_deg)
+    w = math.sqrt(1.0 - WGS84_E2 * math.sin(la) ** 2)
+    return (lat_deg + math.degrees(dn_m * w * w * w / (WGS84_A * (1.0 - WGS84_E2))),
+            lon_deg + math.degrees(de_m * w / (WGS84_A * math.cos(la))))
 
 
 _SCALAR_TYPES = (float, int)
