@@ -64,6 +64,7 @@ class ShaperStats:
     presence: int = 0
     loop_overruns: int = 0
     max_payload_bytes: int = 0
+    delivery_bytes: int = 0  # every delivery payload published, summed
     catch_up_windows: int = 0  # extra quanta settled in one step because the shaper fell behind
     busy_s: float = 0.0
     busy_cpu_s: float = 0.0  # of busy_s, on a CPU (the rest: waiting for one)
@@ -530,6 +531,7 @@ class Shaper:
         if self.cfg.delivery == "cell":
             payload = build_delivery(self.name, now_ns, rows, senders, meta, frames, mask, cbp_t, cbp_tab)
             self.stats.max_payload_bytes = max(self.stats.max_payload_bytes, len(payload))
+            self.stats.delivery_bytes += len(payload)
             t0 = time.perf_counter()
             self.transport.publish(keys.rx_slot_key(cell, slot) if slot >= 0 else keys.rx_cell_key(cell), payload)
             self.stats.publish_s += time.perf_counter() - t0
@@ -542,6 +544,7 @@ class Shaper:
                                          cbp_t, None if cbp_tab is None else cbp_tab[:, k : k + 1])
                 self.transport.publish(keys.rx_key(cell, dev), payload)
                 self.stats.deliveries_published += 1
+                self.stats.delivery_bytes += len(payload)
         self.stats.frames_delivered += int(mask.sum())
 
     # -- end ---------------------------------------------------------------------------------
@@ -564,6 +567,7 @@ class Shaper:
             "drain_s": round(self.stats.drain_s, 3),
             "catch_up_windows": self.stats.catch_up_windows,
             "max_payload_bytes": self.stats.max_payload_bytes,
+            "delivery_bytes": self.stats.delivery_bytes,
             "loops": self.stats.loops,
             "loop_overruns": self.stats.loop_overruns,
         }
