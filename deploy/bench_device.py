@@ -18,7 +18,6 @@ the caches before each device's tick (outside the timed part), which reproduces 
 from __future__ import annotations
 
 import argparse
-import heapq
 import json
 import sys
 import time
@@ -29,106 +28,22 @@ from typing import Any
 
 import numpy as np
 
-from v2p_mesh.transport import Sample
-
-START_NS = 1_800_000_000_000_000_000
-
-
-class _Queue:
-    def __init__(self) -> None:
-        self.items: list[Sample] = []
-
-    def drain(self, limit: int = 1_000_000) -> list[Sample]:
-        out, self.items = self.items, []
-        return out
-
-    def recv(self, timeout_s: float) -> Sample | None:
-        return self.items.pop(0) if self.items else None
-
-    def close(self) -> None:
-        self.items = []
-
-
-class BenchBus:
-    """Exact-key subscriptions for devices, prefix subscriptions for the shaper: routing
-    costs next to nothing here, so the timings are the devices' own."""
-
-    def __init__(self) -> None:
-        self.exact: dict[str, list[_Queue]] = defaultdict(list)
-        self.prefix: list[tuple[str, _Queue]] = []
-        self.now_ns = START_NS
-        self.published = 0
-
-    def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
-        self.published += 1
-        s = Sample(key, payload, attachment, self.now_ns)
-        for q in self.exact.get(key, ()):
-            q.items.append(s)
-        for p, q in self.prefix:
-            if key.startswith(p):
-                q.items.append(s)
-
-    def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False,
-                  now_ns: Any = None) -> _Queue:
-        q = _Queue()
-        if key_expr.endswith("/**"):
-            self.prefix.append((key_expr[:-2], q))
-        else:
-            self.exact[key_expr].append(q)
-        return q
-
-    def close(self) -> None:
-        pass
-
 
 def run(scenario: Any, seconds: float, profile: str | None = None, progress: bool = True,
         cold_mb: float = 0.0) -> dict[str, Any]:
-    from bridge.shaper import Shaper
-    from devices.logic import make_logic
-    from devices.runtime import DeviceRuntime, phase_for
-    from v2p_mesh.delivery import delivery_slots
+    from deploy.simulate import Simulation
 
-    bus = BenchBus()
-    shaper = Shaper(scenario, bus, "bench-shaper", "bench")
-    shaper.start_ns = START_NS
-    runtimes = []
-    for index, spec in enumerate(scenario.devices):
-        logic = make_logic(scenario, spec, index)
-        logic.start_ns = START_NS
-        phase = phase_for(index, scenario.seed, 0.1)
-        rt = DeviceRuntime(logic, bus, "bench", duration_s=seconds, delivery_mode=scenario.channel.delivery,
-                           phase_s=phase, slots=delivery_slots(scenario.channel))
-        runtimes.append((rt, int(phase * 1e9)))
-    quantum_ns = int(scenario.channel.quantum_ms * 1e6)
-    events: list[tuple[int, int, int]] = []  # (time, order, who): who -1 = shaper
-    for i, (_rt, phase) in enumerate(runtimes):
-        heapq.heappush(events, (START_NS + phase, i + 1, i))
-    heapq.heappush(events, (START_NS + quantum_ns, 0, -1))
-    end_ns = START_NS + int(seconds * 1e9)
+    sim = Simulation(scenario, run_id="bench")
     cost: dict[str, list[float]] = defaultdict(list)
-    shaper_s = 0.0
     prof = None
     if profile:
         import cProfile
 
         prof = cProfile.Profile()
     sweep = np.zeros(int(cold_mb * 2**20), dtype=np.uint8) if cold_mb > 0 else None
-    wall0 = time.perf_counter()
-    next_print = wall0 + 5.0
     perf = time.perf_counter
-    while events:
-        t_ns, order, who = heapq.heappop(events)
-        if t_ns > end_ns:
-            break
-        bus.now_ns = t_ns
-        if who < 0:
-            a = perf()
-            shaper.step(t_ns)
-            shaper_s += perf() - a
-            heapq.heappush(events, (t_ns + quantum_ns, 0, -1))
-            continue
-        rt, _phase = runtimes[who]
-        t_s = (t_ns - START_NS) / 1e9
+
+    def timed_tick(rt: Any, t_s: float, t_ns: int) -> None:
         if sweep is not None:
             sweep[::64] += 1  # one write per cache line: the other processes' footprint
         if prof is not None:
@@ -139,14 +54,15 @@ def run(scenario: Any, seconds: float, profile: str | None = None, progress: boo
         if prof is not None:
             prof.disable()
         cost[rt.logic.kind].append(dt)
-        heapq.heappush(events, (t_ns + 100_000_000, order, who))
-        if progress and perf() > next_print:
-            next_print = perf() + 5.0
-            print(f"  simulated {(t_ns - START_NS) / 1e9:5.1f} / {seconds:g} s", file=sys.stderr, flush=True)
+
+    def show(t_s: float) -> None:
+        print(f"  simulated {t_s:5.1f} / {seconds:g} s", file=sys.stderr, flush=True)
+
+    wall0 = time.perf_counter()
+    sim.run(seconds, timed_tick, show if progress else None)
     if prof is not None and profile:
         prof.dump_stats(profile)
-    sim_s = seconds
-    out: dict[str, Any] = {"scenario": scenario.name, "devices": len(runtimes), "simulated_s": sim_s,
+    out: dict[str, Any] = {"scenario": scenario.name, "devices": len(sim.runtimes), "simulated_s": seconds,
                            "wall_s": round(time.perf_counter() - wall0, 2), "per_tick_ms": {}}
     total_dev_s = 0.0
     for kind, vals in sorted(cost.items()):
@@ -154,10 +70,10 @@ def run(scenario: Any, seconds: float, profile: str | None = None, progress: boo
         total_dev_s += float(arr.sum()) / 1e3
         out["per_tick_ms"][kind] = {"mean": round(float(arr.mean()), 4), "p50": round(float(np.median(arr)), 4),
                                     "p99": round(float(np.percentile(arr, 99)), 4), "ticks": int(len(arr))}
-    out["devices_core_share"] = round(total_dev_s / sim_s, 3)
-    out["shaper_core_share"] = round(shaper_s / sim_s, 3)
-    out["frames_delivered"] = shaper.stats.frames_delivered
-    out["deliveries_published"] = shaper.stats.deliveries_published
+    out["devices_core_share"] = round(total_dev_s / seconds, 3)
+    out["shaper_core_share"] = round(sim.shaper_s / seconds, 3)
+    out["frames_delivered"] = sim.shaper.stats.frames_delivered
+    out["deliveries_published"] = sim.shaper.stats.deliveries_published
     return out
 
 

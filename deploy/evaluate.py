@@ -82,6 +82,12 @@ def _parser() -> argparse.ArgumentParser:
         "fit in real time, more where they do not)",
     )
     c.add_argument(
+        "--deterministic",
+        action="store_true",
+        help="each run in one process on a simulated clock ('v2p run --deterministic'): the same "
+        "table every time, without the mesh's scheduling and transit",
+    )
+    c.add_argument(
         "--start-timeout",
         type=float,
         default=180.0,
@@ -165,7 +171,14 @@ def congestion(args: argparse.Namespace) -> int:
     )
     # the first policy's scenario checks the overrides before anything starts
     scenario = load_scenario(args.scenario, ev.policy_overrides(policies[0]) + common)
-    chosen = args.time_dilation
+    mode = "deterministic" if args.deterministic else "mesh"
+    if args.deterministic:
+        if args.time_dilation is not None or args.shapers != 1:
+            what = "--time-dilation" if args.time_dilation is not None else "--shapers"
+            raise ConfigError(f"--deterministic runs without a mesh or a wall clock: drop {what}")
+        chosen = "1"  # a simulated clock has no wall to slow down
+    else:
+        chosen = args.time_dilation
     if chosen is None:
         given = scenario.time_dilation != 1.0 or any(o.startswith("time_dilation=") for o in common)
         chosen = str(scenario.time_dilation) if given else "auto"
@@ -183,7 +196,8 @@ def congestion(args: argparse.Namespace) -> int:
     n_vru = len(scenario.devices) - n_veh
     _say(
         f"v2p evaluate congestion: {scenario.name}, {n_vru} VRUs + {n_veh} vehicles, {scenario.duration_s:g} s"
-        f"{f' time-dilated x{scenario.time_dilation:g}' if scenario.time_dilation != 1 else ''}, "
+        f"{f' time-dilated x{scenario.time_dilation:g}' if scenario.time_dilation != 1 else ''}"
+        f"{', deterministic' if args.deterministic else ''}, "
         f"policies {', '.join(policies)}, out {out}"
     )
 
@@ -213,6 +227,8 @@ def congestion(args: argparse.Namespace) -> int:
         ]
         for o in ev.policy_overrides(policy) + common:
             argv += ["--set", o]
+        if args.deterministic:
+            argv.append("--deterministic")
         if not args.plots:
             argv.append("--no-plots")  # per-device Fig. 6-8 plots: most of a big run's report time
         if args.quiet:
@@ -221,12 +237,13 @@ def congestion(args: argparse.Namespace) -> int:
         if args.reuse and (run_dir / "report.json").exists():
             _say(f"[{i}/{len(policies)}] policy {policy}: reusing {run_dir}")
             report = json.loads((run_dir / "report.json").read_text())
-            held = (report.get("devices"), report.get("duration_s"), report.get("time_dilation", 1.0))
-            if held != (len(scenario.devices), scenario.duration_s, scenario.time_dilation):
+            held = (report.get("devices"), report.get("duration_s"), report.get("time_dilation", 1.0),
+                    report.get("mode", "mesh"))
+            if held != (len(scenario.devices), scenario.duration_s, scenario.time_dilation, mode):
                 raise ConfigError(
-                    f"--reuse: {run_dir} holds a run of {held[0]} devices for {held[1]} s at time "
-                    f"dilation {held[2]}, not {len(scenario.devices)} for {scenario.duration_s:g} s at "
-                    f"{scenario.time_dilation:g}"
+                    f"--reuse: {run_dir} holds a {held[3]} run of {held[0]} devices for {held[1]} s at time "
+                    f"dilation {held[2]}, not a {mode} one of {len(scenario.devices)} for "
+                    f"{scenario.duration_s:g} s at {scenario.time_dilation:g}"
                 )
         else:
             _say(f"[{i}/{len(policies)}] policy {policy}: running into {run_dir}")
@@ -284,6 +301,12 @@ def congestion(args: argparse.Namespace) -> int:
         f"PER: {ev.PER_DEFINITION}.",
         f"Safety: {ev.SAFETY_DEFINITION}; tolerance {tolerance:g} s.",
     ]
+    if args.deterministic:
+        notes.append(
+            "Deterministic: each run had every device and the shaper in one process on a simulated clock "
+            "(the same code and J2735 bytes, no Zenoh), so this table is the same every time; it leaves out "
+            "the mesh's process scheduling and transit."
+        )
     if scenario.time_dilation != 1.0:
         notes.append(
             f"Time dilation x{scenario.time_dilation:g}: every run went {scenario.time_dilation:g} times slower than "
@@ -305,6 +328,7 @@ def congestion(args: argparse.Namespace) -> int:
         "vehicles": n_veh,
         "duration_s": scenario.duration_s,
         "time_dilation": scenario.time_dilation,
+        "mode": mode,
         "overrides": common,
         "per_definition": ev.PER_DEFINITION,
         "safety_definition": ev.SAFETY_DEFINITION,

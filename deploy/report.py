@@ -53,7 +53,8 @@ def _tick_cpu_by_kind(devices: list[dict[str, Any]]) -> dict[str, float]:
 
 def build_report(scenario: Any, out: Path, events: list[dict[str, Any]], pss_samples: dict[str, float],
                  up_s: float | None, wall_s: float, interrupted: bool, plots: bool = True,
-                 exit_codes: dict[str, int | None] | None = None) -> dict[str, Any]:
+                 exit_codes: dict[str, int | None] | None = None, mode: str = "mesh") -> dict[str, Any]:
+    """``mode``: "mesh" (a process per device on Zenoh) or "deterministic" (``deploy.simulate``)."""
     devices = _read_json_dir(out / "devices")
     reported = {d.get("device") for d in devices}
     failures = [{"device": k, "exit_code": v} for k, v in sorted((exit_codes or {}).items())
@@ -80,6 +81,7 @@ def build_report(scenario: Any, out: Path, events: list[dict[str, Any]], pss_sam
     report: dict[str, Any] = {
         "scenario": scenario.name,
         "seed": scenario.seed,
+        "mode": mode,
         "devices": len(scenario.devices),
         "devices_reported": len(devices),
         "duration_s": scenario.duration_s,
@@ -128,10 +130,12 @@ def print_summary(report: dict[str, Any]) -> None:
     dilation = report.get("time_dilation") or 1.0
     print(f"scenario {report['scenario']}: {report['devices']} devices, {report['duration_s']:g} s"
           + (f" time-dilated x{dilation:g}" if dilation != 1.0 else "")
+          + (", deterministic (one process, simulated clock)" if report.get("mode") == "deterministic" else "")
           + (" (interrupted)" if report.get("interrupted") else ""))
     print(f"  messages sent {report['messages_sent']}, received {report['messages_received']}, "
           f"tick misses {100 * (report['tick_miss_ratio'] or 0):.2f} %, latency p50 {lat.get('p50')} ms p99 {lat.get('p99')} ms, "
-          f"PSS/device {report['pss_mb_per_device']} MB")
+          + (f"PSS/device {report['pss_mb_per_device']} MB" if report.get("pss_mb_per_device") is not None
+             else "one process"))
     if (report.get("tick_miss_ratio") or 0) > OVERLOAD_TICK_MISS:
         print(f"  WARNING: the devices missed {100 * report['tick_miss_ratio']:.1f} % of their ticks: this machine "
               "could not keep up, so rates, latency and warnings are not the scenario's alone; "

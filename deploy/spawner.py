@@ -48,6 +48,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="encode and decode with your own licensed official J2735 ASN.1 files instead of the built-in module")
     p.add_argument("--start-timeout", type=float, default=90.0, metavar="S",
                    help="how long to wait for every device to come up")
+    p.add_argument("--deterministic", action="store_true",
+                   help="run every device and the shaper in this one process on a simulated clock, without "
+                        "Zenoh: the same results every time (no process scheduling, no transit, nothing late)")
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
@@ -134,6 +137,12 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
         overrides.append(f"duration_s={args.duration}")
     if args.shapers < 1:
         raise ConfigError(f"--shapers must be >= 1, got {args.shapers}")
+    deterministic = getattr(args, "deterministic", False)
+    if deterministic:
+        for given, what in ((args.router, "--router"), (args.shapers != 1, "--shapers"),
+                            (getattr(args, "time_dilation", None) is not None, "--time-dilation")):
+            if given:
+                raise ConfigError(f"--deterministic runs without a mesh or a wall clock: drop {what}")
     scenario = load_scenario(args.scenario, overrides)
     if getattr(args, "time_dilation", None) is not None:
         d = parse_dilation(args.time_dilation, len(scenario.devices), len(os.sched_getaffinity(0)))
@@ -150,6 +159,8 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
         stale.unlink()
     resolved = out / "scenario.json"
     write_resolved(scenario, resolved)
+    if deterministic:
+        return run_deterministic(scenario, out, asn_files, args)
     run_id = uuid.uuid4().hex[:12]
     progress = Progress(args.quiet)
     services: list[Service] = []
@@ -291,6 +302,44 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
     if run_s:
         report["services_cpu_share"] = {k: (round(v / run_s, 3) if v is not None else None)
                                         for k, v in services_cpu.items()}
+    write_report(out, report)
+    return report
+
+
+def run_deterministic(scenario: Any, out: Path, asn_files: tuple[str, ...], args: argparse.Namespace) -> dict[str, Any]:
+    """``run_scenario`` in one process on a simulated clock (``deploy.simulate``)."""
+    from deploy.report import build_report, write_report
+    from deploy.simulate import Simulation
+
+    codec = None
+    if asn_files:
+        from v2p_mesh.j2735 import J2735Codec
+
+        codec = J2735Codec(list(asn_files))
+    progress = Progress(args.quiet)
+    t_wall0 = time.time()
+    if scenario.time_dilation != 1.0:  # the scenario's own: a simulated clock has no wall to slow
+        scenario = msgspec.structs.replace(scenario, time_dilation=1.0)
+    progress.line(f"v2p run {scenario.name} --deterministic: {len(scenario.devices)} devices, "
+                  f"{scenario.duration_s:g} s on a simulated clock in one process, channel "
+                  f"{scenario.channel.model}/{scenario.channel.fading}, out {out}")
+    sim = Simulation(scenario, codec)
+
+    def show(t_s: float) -> None:
+        progress.update(f"t={t_s:6.1f}/{scenario.duration_s:g} s (simulated)", force=True)
+
+    interrupted = False
+    try:
+        sim.run(scenario.duration_s, progress=show)
+    except KeyboardInterrupt:
+        interrupted = True
+        progress.line("interrupted: writing what was simulated")
+    events = sim.finish(out)
+    progress.done()
+    report = build_report(scenario, out, events, {}, up_s=0.0, wall_s=time.time() - t_wall0,
+                          interrupted=interrupted, plots=not args.no_plots,
+                          exit_codes={spec.id: 0 for spec in scenario.devices}, mode="deterministic")
+    report["out"] = str(out)
     write_report(out, report)
     return report
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bridge.shaper import Shaper
-from deploy.bench_device import BenchBus
+from deploy.simulate import SimBus
 from v2p_mesh import keys
 from v2p_mesh.config import SafetyConfig
 from v2p_mesh.delivery import (
@@ -132,10 +132,10 @@ def test_receiver_slots_come_before_the_tick() -> None:
         assert 0.006 - 1e-9 <= lead < 0.026
 
 
-def _tick_shaper() -> tuple[Shaper, BenchBus, object]:
+def _tick_shaper() -> tuple[Shaper, SimBus, object]:
     sc = load_scenario("outdoor-straight", ["channel.model=disc", "channel.fading=none", "channel.schedule=tick",
                                             "channel.quantum_ms=20", "channel.hold_ms=3"])
-    bus = BenchBus()
+    bus = SimBus()
     sh = Shaper(sc, bus, "t", "run")
     sh.start_ns = 1_000_000_000_000
     return sh, bus, sc

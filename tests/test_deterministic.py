@@ -1,0 +1,94 @@
+"""``v2p run --deterministic``: every device and the shaper in one process on a simulated
+clock (``deploy.simulate``). The same code as a mesh run, and the same results every time."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.mesh_helpers import REPO
+from tests.test_scenarios_e2e import ORDER, SCENARIOS
+from v2p_mesh.scenario import load_scenario
+
+# wall-clock measurements: the only fields that may differ between two deterministic runs
+TIMING = {"wall_s", "out", "busy_s", "busy_cpu_s", "publish_s", "drain_s", "plots"}
+
+
+def _run(out: Path, name: str, overrides: list[str], hash_seed: str = "0", extra: tuple[str, ...] = ()
+         ) -> subprocess.CompletedProcess[str]:
+    args = [sys.executable, "-m", "v2p_mesh.cli", "run", name, "--deterministic", "--out", str(out), "--quiet",
+            "--no-plots", *extra]
+    for o in overrides:
+        args += ["--set", o]
+    env = {**os.environ, "PYTHONHASHSEED": hash_seed}
+    return subprocess.run(args, capture_output=True, text=True, timeout=240, cwd=REPO, env=env)
+
+
+def _without_timing(x: object) -> object:
+    if isinstance(x, dict):
+        return {k: _without_timing(v) for k, v in x.items() if k not in TIMING}
+    if isinstance(x, list):
+        return [_without_timing(v) for v in x]
+    return x
+
+
+def test_a_deterministic_run_is_the_same_every_time(tmp_path: Path) -> None:
+    # GPS and IMU noise on, a lossy channel: every draw must land on the same frame again,
+    # whatever the interpreter's string hashing
+    runs = []
+    for i, seed in enumerate(("1", "4242")):
+        res = _run(tmp_path / f"r{i}", "crossing-straight", ["channel.model=log-distance", "duration_s=12"], seed)
+        assert res.returncode == 0, res.stderr
+        runs.append(tmp_path / f"r{i}")
+    a, b = (json.loads((r / "report.json").read_text()) for r in runs)
+    assert a["mode"] == "deterministic"
+    assert a["tick_miss_ratio"] == 0.0
+    assert a["messages_sent"] == 2 * 10 * 12
+    assert 0 < a["messages_received"] < a["messages_sent"]  # the channel lost some
+    assert a["warnings"], "the crossing warns"
+    assert _without_timing(a) == _without_timing(b)
+    for name in ("events.jsonl", "per_vs_distance.csv", "cbp_vs_time.csv", "devices/ped1.json"):
+        fa, fb = (json.loads(p) if p.endswith(".json") else p
+                  for p in ((runs[0] / name).read_text(), (runs[1] / name).read_text()))
+        assert _without_timing(fa) == _without_timing(fb), name
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_deterministic_scenarios_warn_like_the_noiseless_reference(tmp_path: Path, name: str) -> None:
+    scenario = load_scenario(name)
+    noiseless = [o for i in range(len(scenario.devices))
+                 for o in (f"devices.{i}.gps_noise_m=0", f"devices.{i}.sensor_noise=0")]
+    res = _run(tmp_path / name, name, noiseless)
+    assert res.returncode == 0, res.stderr
+    report = json.loads((tmp_path / name / "report.json").read_text())
+    assert report["messages_sent"] == 10 * scenario.duration_s * len(scenario.devices)
+    ref = report["safety"]["reference"]
+    assert ref["expected"] > 0
+    assert ref["missed"] == [], ref["missed"]
+    model_latency_s = (report["channel"]["latency_ms"]["p99"] or 0.0) / 1000
+    for onset in ref["onsets"]:
+        assert -0.1 - 1e-6 <= onset["delay_s"] <= 0.1 + model_latency_s + 0.05, onset
+    warnings = report["warnings"]
+    assert {w["side"] for w in warnings} == {"vehicle", "phone"}
+    firsts: dict[tuple[str, str, str], dict[str, float]] = {}
+    for w in warnings:
+        firsts.setdefault((w["side"], w["device"], w["target"]), {}).setdefault(w["kind"], w["t_s"])
+    for kinds in firsts.values():
+        times = [kinds[k] for k in sorted(kinds, key=ORDER.__getitem__)]
+        assert times == sorted(times)
+
+
+@pytest.mark.parametrize(("extra", "named"), [(("--router", "tcp/127.0.0.1:1"), "--router"),
+                                              (("--shapers", "2"), "--shapers"),
+                                              (("--time-dilation", "2"), "--time-dilation")])
+def test_deterministic_refuses_what_only_a_mesh_has(tmp_path: Path, extra: tuple[str, ...], named: str) -> None:
+    res = _run(tmp_path / "x", "crossing-straight", [], extra=extra)
+    assert res.returncode != 0
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--deterministic" in lines[0] and named in lines[0], res.stderr
+    assert not (tmp_path / "x").exists()  # refused before anything was written
