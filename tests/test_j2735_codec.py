@@ -213,3 +213,36 @@ def test_parse_cache_is_written_and_reused(tmp_path):
 
 def test_default_codec_is_shared():
     assert default_codec() is default_codec()
+
+
+def test_a_frame_with_extension_additions_decodes_through_asn1tools(codec, samples):
+    """A MessageFrame from a newer J2735 with an extension addition (its first bit set) goes
+    the generic way, through asn1tools, which skips the unknown addition."""
+    _kind, frame, _src = samples[0]
+    # extension bit set; after the value: one addition (normally small length 0, bitmap 1),
+    # as an open type of one octet
+    newer = bytes([frame[0] | 0x80]) + frame[1:] + bytes.fromhex("010100")
+    assert codec.split_frame(newer)[:2] == codec.split_frame(frame)[:2]
+    assert codec.split_frame(newer)[2] == len(newer)
+    assert codec.decode_frame(newer) == codec.decode_frame(frame)
+
+
+@pytest.mark.parametrize(("hexstr", "says"), [("001480", "truncated"), ("0014c1", "fragmented"),
+                                               ("ffffffffffffffff", "MessageFrame")])
+def test_broken_headers_say_what_is_wrong(codec, hexstr, says):
+    with pytest.raises(CodecError, match=says):
+        codec.decode_frame(bytes.fromhex(hexstr))
+
+
+@pytest.mark.parametrize(("field", "value", "says"), [
+    ("speed", 99999, r"coreData\.speed: Expected an integer between 0 and 8191, but got 99999"),
+    ("msgCnt", 300, r"coreData\.msgCnt: Expected an integer between 0 and 127"),
+    ("id", b"\x0a\x1b", r"coreData\.id: Expected between 4 and 4 bytes, but got 2"),
+    ("transmission", "hover", "no enumerated value 'hover'"),
+])
+def test_the_dict_api_names_an_out_of_range_field_instead_of_wrapping_it(codec, samples, field, value, says):
+    bsm = next(frame for kind, frame, _src in samples if kind == "BSM")
+    d = codec.decode_frame_dict(bsm)
+    d["value"]["coreData"][field] = value
+    with pytest.raises(CodecError, match=says):
+        codec.encode_frame_dict(d)

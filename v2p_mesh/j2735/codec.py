@@ -31,7 +31,7 @@ from asn1tools.codecs import uper
 
 from v2p_mesh.errors import CodecError, TrailingBytesError
 from v2p_mesh.j2735 import convert, fastenc
-from v2p_mesh.j2735.compiler import BUILTIN_ASN, compile_modules
+from v2p_mesh.j2735.compiler import BUILTIN_ASN, add_checkers, compile_modules
 from v2p_mesh.j2735.messages import BasicSafetyMessage, Message, PersonalSafetyMessage
 
 BSM_ID = 20
@@ -45,7 +45,8 @@ PART_II_TYPES = {
 _PREFERRED_MODULES = ("V2P-J2735", "DSRC")
 
 
-def _lookup(modules: Mapping[str, Mapping[str, Any]], type_name: str) -> Any:
+def _lookup_compiled(modules: Mapping[str, Mapping[str, Any]], type_name: str) -> Any:
+    """The asn1tools CompiledType (with its type and constraint checkers)."""
     found = [name for name, types in modules.items() if type_name in types]
     if not found:
         raise CodecError(f"no ASN.1 module defines {type_name} (modules: {', '.join(modules)})")
@@ -56,7 +57,15 @@ def _lookup(modules: Mapping[str, Mapping[str, Any]], type_name: str) -> Any:
                 break
         else:
             raise CodecError(f"{type_name} is defined in several modules ({', '.join(found)})")
-    return modules[found[0]][type_name]._type
+    return modules[found[0]][type_name]
+
+
+def _lookup(modules: Mapping[str, Mapping[str, Any]], type_name: str) -> Any:
+    """The codec-level type, which encodes into and decodes from a shared bit stream."""
+    asn_type = _lookup_compiled(modules, type_name)._type
+    while isinstance(asn_type, uper.CompiledType):  # a type built on an information object class
+        asn_type = asn_type._type
+    return asn_type
 
 
 def _decode(asn_type: Any, data: bytes, what: str) -> tuple[Any, int]:
@@ -65,10 +74,35 @@ def _decode(asn_type: Any, data: bytes, what: str) -> tuple[Any, int]:
     try:
         value = asn_type.decode(decoder)
     except Exception as exc:  # asn1tools raises assorted builtin errors on malformed input
+        if type(exc).__name__ == "OutOfDataError":
+            raise CodecError(f"{what}: truncated ({exc})") from exc
         raise CodecError(
             f"{what}: not a valid UPER encoding ({type(exc).__name__}: {exc})"
         ) from exc
     return value, decoder.number_of_read_bits()
+
+
+def _encode_checked(compiled: Any, value: Any, what: str) -> bytes:
+    """A value given as an asn1tools dict (the JSON lines of ``v2p j2735 encode``): its
+    Python types and its constraints (ranges, sizes) are checked before encoding, so an
+    out-of-range field is named instead of wrapping round."""
+    try:
+        compiled.check_types(value)
+        compiled.check_constraints(value)
+    except Exception as exc:
+        text = _reason(exc)
+        raise CodecError(text if text.startswith(what) else f"{what}: {text}") from exc
+    return _encode(compiled._type, value, what)
+
+
+def _reason(exc: Exception) -> str:
+    """asn1tools' complaint in one short line (it quotes whole values)."""
+    text = str(exc).split(" in {")[0].rstrip(".")
+    if isinstance(exc, KeyError):
+        return f"no enumerated value {exc.args[0]!r} here"
+    if isinstance(exc, TypeError):
+        return f"a value of the wrong type ({text})"
+    return text
 
 
 def _encode(asn_type: Any, value: Any, what: str) -> bytes:
@@ -78,7 +112,7 @@ def _encode(asn_type: Any, value: Any, what: str) -> bytes:
     except CodecError:
         raise
     except Exception as exc:  # asn1tools' EncodeError, KeyError, TypeError, ... on bad input
-        raise CodecError(f"{what}: cannot encode ({type(exc).__name__}: {exc})") from exc
+        raise CodecError(f"{what}: cannot encode: {_reason(exc)}") from exc
     return bytes(encoder.as_bytearray())
 
 
@@ -87,6 +121,7 @@ class J2735Codec:
 
     def __init__(self, asn_files: Sequence[str | Path] | None = None) -> None:
         modules = compile_modules(asn_files)
+        self._asn_files = list(asn_files) if asn_files else None
         # fastenc writes the built-in module's layout, so only that module may use it.
         self.fast_encoder = not asn_files or [Path(p).resolve() for p in asn_files] == [
             BUILTIN_ASN.resolve()
@@ -94,6 +129,8 @@ class J2735Codec:
         self._frame = _lookup(modules, "MessageFrame")
         self._messages = {mid: _lookup(modules, name) for mid, name in MESSAGE_TYPES.items()}
         self._part_ii = {pid: _lookup(modules, name) for pid, name in PART_II_TYPES.items()}
+        self._checked = {mid: _lookup_compiled(modules, name) for mid, name in MESSAGE_TYPES.items()}
+        self._part_ii_checked = {pid: _lookup_compiled(modules, name) for pid, name in PART_II_TYPES.items()}
 
     def message_asn_type(self, msg_id: int) -> Any | None:
         """The compiled asn1tools type of a messageId's value (None when unknown)."""
@@ -115,8 +152,12 @@ class J2735Codec:
             # determinant, all octet-aligned, so the header is read without asn1tools.
             length, offset = data[2], 3
             if length & 0x80:
-                if length & 0x40 or n < 4:
-                    return self._split_generic(data)
+                if length & 0x40:
+                    raise CodecError(
+                        "MessageFrame.value: a fragmented length (16384 bytes or more); no J2735 message is that large"
+                    )
+                if n < 4:
+                    raise CodecError(f"MessageFrame: truncated, {n} bytes (its 2-byte length needs 4)")
                 length, offset = ((length & 0x3F) << 8) | data[3], 4
             end = offset + length
             if end > n:
@@ -187,10 +228,11 @@ class J2735Codec:
             raise CodecError(
                 f"MessageFrame.messageId: {msg_id} has no known type; give 'value' as bytes"
             )
+        add_checkers(self._asn_files)
         if msg_id == BSM_ID and isinstance(value, Mapping) and "partII" in value:
             value = dict(value)
             value["partII"] = [self._encode_part(p) for p in value["partII"]]
-        return self.wrap_frame(msg_id, _encode(asn_type, value, MESSAGE_TYPES[msg_id]))
+        return self.wrap_frame(msg_id, _encode_checked(self._checked[msg_id], value, MESSAGE_TYPES[msg_id]))
 
     def _encode_part(self, part: Mapping[str, Any]) -> dict[str, Any]:
         try:
@@ -205,7 +247,8 @@ class J2735Codec:
                 raise CodecError(
                     f"BasicSafetyMessage.partII: partII-Id {pid!r} is unknown; give bytes"
                 )
-            value = _encode(part_type, value, f"BasicSafetyMessage.partII.{PART_II_TYPES[pid]}")
+            value = _encode_checked(self._part_ii_checked[pid], value,
+                                    f"BasicSafetyMessage.partII.{PART_II_TYPES[pid]}")
         return {"partII-Id": pid, "partII-Value": bytes(value)}
 
     # ----- typed API -----

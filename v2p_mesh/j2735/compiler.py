@@ -124,6 +124,8 @@ def _parse(paths: Sequence[Path], cache_dir: Path | None) -> dict[str, Any]:
 
 
 _COMPILED: dict[tuple[str, ...], dict[str, dict[str, Any]]] = {}
+_PARSED: dict[tuple[str, ...], dict[str, Any]] = {}
+_CHECKED: set[tuple[str, ...]] = set()
 
 
 def compile_modules(
@@ -145,4 +147,26 @@ def compile_modules(
     except asn1tools.CompileError as exc:
         raise CodecError(f"cannot compile ASN.1 ({', '.join(key)}): {exc}") from exc
     _COMPILED[key] = modules
+    _PARSED[key] = parsed
     return modules
+
+
+def add_checkers(asn_files: Sequence[str | Path] | None = None) -> None:
+    """Give the compiled types of these files asn1tools' type and constraint checkers
+    (``CompiledType.check_types`` / ``check_constraints``), once per process: only the
+    dict API needs them, to name an out-of-range field instead of encoding it wrapped."""
+    from asn1tools.codecs import constraints_checker, type_checker
+
+    paths = [Path(p) for p in (asn_files or [BUILTIN_ASN])]
+    key = tuple(str(p.resolve()) for p in paths)
+    if key in _CHECKED:
+        return
+    modules = compile_modules(asn_files)
+    parsed = _PARSED[key]
+    types = type_checker.compile_dict(parsed)
+    constraints = constraints_checker.compile_dict(parsed)
+    for module_name, compiled in modules.items():
+        for type_name, ctype in compiled.items():
+            ctype.type_checker = types[module_name][type_name]
+            ctype.constraints_checker = constraints[module_name][type_name]
+    _CHECKED.add(key)
