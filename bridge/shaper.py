@@ -228,9 +228,14 @@ class Shaper:
                     self.stats.tx_malformed += 1
                     continue
                 idx = self._device(parts[3], p.kind)
+                self.stats.presence += 1
+                self.air.set_present(idx, p.present)
+                if not p.present:  # it left: no longer a receiver anywhere
+                    if self._cell_of.pop(idx, None) is not None:
+                        self._roster_dirty = True
+                    continue
                 self.air.set_position(idx, p.e_m, p.n_m)
                 self._set_cell(idx, parts[2], p.slot)
-                self.stats.presence += 1
                 continue
             if len(parts) != 5 or s.attachment is None:
                 self.stats.tx_malformed += 1
@@ -243,6 +248,7 @@ class Shaper:
                 self.stats.tx_malformed += 1
                 continue
             idx = self._device(dev, h.kind)
+            self.air.set_present(idx, True)
             self.air.set_position(idx, h.e_m, h.n_m)
             self._set_cell(idx, cell, h.slot)
             t_ready = (h.t_ns - self.start_ns) / 1e9
@@ -330,10 +336,13 @@ class Shaper:
         self.stats.loops += 1
 
     def _owned_mask(self, n: int) -> np.ndarray | None:
+        """The receivers this shaper's statistics count (None: all): those in its cells,
+        and never a device that has left."""
         if self.cells is None:
-            return None
+            absent = self.air.absent(n)
+            return ~absent if absent.any() else None
         self._ensure_roster()
-        return self._dev_cell[:n] >= 0
+        return self._dev_cell[:n] >= 0  # a device that left has no cell
 
     # -- who receives where: rows of each owned cell, kept stable between deliveries -------
     def _ensure_roster(self) -> None:

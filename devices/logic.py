@@ -192,6 +192,11 @@ class _DeviceLogic:
         self._lat_pending: list[np.ndarray] = []  # latencies not yet in the histograms
         self._mlat_pending: list[np.ndarray] = []
 
+    def active(self, t_s: float) -> bool:
+        """Whether the device exists at ``t_s`` (its ``start_s`` / ``stop_s``)."""
+        spec = self.spec
+        return bool(spec.start_s <= t_s and (spec.stop_s is None or t_s <= spec.stop_s))
+
     # -- own state -----------------------------------------------------------------------------
     def _sense(self, t_s: float) -> tuple[Kinematics, Any, float, float, bool]:
         kin, lat_true, lon_true = self.track.at_geodetic(t_s)

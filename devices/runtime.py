@@ -62,6 +62,8 @@ class DeviceLogic(Protocol):
 
     def on_received(self, got: Received) -> None: ...
 
+    def active(self, t_s: float) -> bool: ...
+
     def stats(self) -> dict[str, Any]: ...
 
 
@@ -118,6 +120,7 @@ class DeviceRuntime:
         self.tick_cpu_s = 0.0  # the main thread's CPU inside ticks (the bench's figure, for real)
         self.ticks_run = 0
         self._tx_keys: dict[tuple[str, str], str] = {}
+        self._here: tuple[float, float] | None = None  # the last tick's true position, while it exists
         self._ctl = transport.subscribe(keys.control_key(run_id), capacity=64)
 
     # -- control -------------------------------------------------------------------------
@@ -209,6 +212,9 @@ class DeviceRuntime:
     def tick(self, t_s: float, now_ns: int | None = None) -> None:
         """One 100 ms step: what arrived, the logic, what it transmits. ``now_ns`` is the
         wall clock (a benchmark drives a simulated one)."""
+        if not self.logic.active(t_s):
+            self._absent(now_ns)
+            return
         self._drain()
         clock_now = self.timebase.now_ns
         res = self.logic.step(t_s, clock_now() if now_ns is None else now_ns)
@@ -233,6 +239,19 @@ class DeviceRuntime:
             self._last_presence_t = t_s
         for ev in res.events:
             self.transport.publish(keys.events_key(self.run_id, me), json.dumps(ev).encode())
+        self._here = (res.e_m, res.n_m)
+
+    def _absent(self, now_ns: int | None) -> None:
+        """Before its ``start_s`` and after its ``stop_s`` a device hears and sends nothing.
+        On leaving it tells the shaper, which then delivers nothing more to it and no
+        longer counts it as a receiver."""
+        if self._rx_sub is not None:
+            self._rx_sub.drain()  # what arrives after it left is not heard
+        if self._here is not None and self._rx_cell is not None:
+            now = self.timebase.now_ns() if now_ns is None else now_ns
+            p = Presence(now, self._here[0], self._here[1], self.logic.kind, False, self.slot, present=False)
+            self.transport.publish(keys.presence_key(self._rx_cell, self.logic.device_id), encode_presence(p))
+            self._here = None
 
     def stats(self) -> dict[str, Any]:
         clock = self.clock

@@ -92,3 +92,22 @@ def test_deterministic_refuses_what_only_a_mesh_has(tmp_path: Path, extra: tuple
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and "--deterministic" in lines[0] and named in lines[0], res.stderr
     assert not (tmp_path / "x").exists()  # refused before anything was written
+
+
+def test_a_device_exists_only_between_its_start_and_stop(tmp_path: Path) -> None:
+    """``start_s`` / ``stop_s``: before and after, a device sends and hears nothing; when it
+    leaves, the shaper stops delivering to it and counts no attempt towards it (a lossless
+    disc channel keeps PER at 0)."""
+    res = _run(tmp_path / "r", "crossing-straight", ["duration_s=12", "devices.1.start_s=3", "devices.1.stop_s=6",
+                                                       "channel.model=disc", "channel.fading=none"])
+    assert res.returncode == 0, res.stderr
+    out = tmp_path / "r"
+    ped = json.loads((out / "devices" / "ped1.json").read_text())
+    veh = json.loads((out / "devices" / "veh1.json").read_text())
+    report = json.loads((out / "report.json").read_text())
+    assert 29 <= ped["sent"] <= 31  # 3 s at 10 Hz
+    assert veh["sent"] == 120 and veh["psm_received"] == ped["sent"]
+    assert 29 <= ped["bsm_received"] <= 31  # only while it exists
+    assert report["channel"]["per_within_max_distance"] == {"vehicle": 0.0, "phone": 0.0}
+    # the air may still hand it the frames of its last tick's period, which it never reads
+    assert 0 <= report["channel"]["delivered"] - (veh["psm_received"] + ped["bsm_received"]) <= 1

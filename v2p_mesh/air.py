@@ -259,6 +259,7 @@ class Air:
         self._pos_e = np.full(max_devices, np.nan)
         self._pos_n = np.full(max_devices, np.nan)
         self._height = np.zeros(max_devices)
+        self._absent = np.zeros(max_devices, bool)  # left the scenario (its stop_s): no longer a receiver
         self._own_end = np.full(max_devices, -np.inf)
         # frame table: rows [lo, hi) live, row = seq - base
         self._cap_rows = 0
@@ -303,6 +304,15 @@ class Air:
     def set_position(self, idx: int, e_m: float, n_m: float) -> None:
         self._pos_e[idx] = e_m
         self._pos_n[idx] = n_m
+
+    def set_present(self, idx: int, present: bool) -> None:
+        """An absent device receives nothing and is in no statistic (like a sender for
+        its own frame); it is present again when it transmits or announces itself."""
+        self._absent[idx] = not present
+
+    def absent(self, n: int) -> np.ndarray:
+        """Which of the first ``n`` devices are absent."""
+        return self._absent[:n]
 
     def set_positions(self, idx: np.ndarray, e_m: np.ndarray, n_m: np.ndarray) -> None:
         self._pos_e[idx] = e_m
@@ -635,6 +645,9 @@ class Air:
             flags[hit] |= (sig[hit] < interf).view(np.uint8)
             flags[fi, self._f_sender[g_rows[gi]]] |= 4
         flags[np.arange(nf), sender] |= 16
+        absent = self._absent[:n]
+        if absent.any():
+            flags[:, absent] |= 16
         cause = _CAUSE_LUT[flags]
 
         got = np.flatnonzero(cause.reshape(-1) == Cause.RECEIVED)

@@ -100,10 +100,6 @@ class ChannelMetrics:
         sender = res.frame_sender
         if not own.all():
             cause, dist = cause[:, own], dist[:, own]
-            col = np.cumsum(own) - 1  # own column of each kept device
-            self_col = np.where(own[sender], col[sender], -1)
-        else:
-            self_col = sender
         counts = np.bincount(cause.reshape(-1).astype(np.int64) - SELF, minlength=len(Cause) - SELF)
         self.cause_counts += counts[-SELF:]
         if cause.size:
@@ -111,8 +107,7 @@ class ChannelMetrics:
             # collects what is not an attempt (beyond the last bin, unknown distance, self)
             nb = self.n_bins
             b = np.fmin(dist * np.float32(1.0 / self.bin_m), np.float32(nb)).astype(np.int64)
-            mine = self_col >= 0
-            b[np.flatnonzero(mine), self_col[mine]] = nb
+            b[cause == SELF] = nb  # the sender's own column, and devices that have left
             code = b
             code += (codes[sender] * (nb + 1))[:, None]
             code *= 2

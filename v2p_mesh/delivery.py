@@ -63,6 +63,7 @@ class Presence(msgspec.Struct, array_like=True, frozen=True):
     kind: str
     transmitting: bool = False
     slot: int = -1
+    present: bool = True  # False: the device has left the scenario (its stop_s)
 
 
 class Delivery(msgspec.Struct, array_like=True):
