@@ -351,7 +351,15 @@ def main(argv: Sequence[str]) -> int:
         from deploy.report import print_summary
 
         print_summary(report)
-    return 130 if report.get("interrupted") else 0
+    if report.get("interrupted"):
+        return 130
+    failures = report.get("device_failures") or []
+    if failures:  # the summary names them; the exit code says the run is not whole
+        if args.quiet:
+            print(f"v2p run: error: {len(failures)} device process(es) failed (first: {failures[0]['device']}, "
+                  f"exit {failures[0]['exit_code']}); see {report.get('out')}/logs/devices.log", file=sys.stderr)
+        return 1
+    return 0
 
 
 if __name__ == "__main__":

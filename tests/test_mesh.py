@@ -212,3 +212,39 @@ def test_summary_flags_an_overloaded_run(capsys: pytest.CaptureFixture[str]) -> 
     print_summary({**base, "tick_miss_ratio": 0.002, "time_dilation": 2.5})
     out = capsys.readouterr().out
     assert "WARNING" not in out and "time-dilated x2.5" in out
+
+
+@pytest.mark.slow
+def test_a_run_whose_device_dies_reports_it_and_exits_non_zero(tmp_path: Path) -> None:
+    import psutil
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "v2p_mesh.cli", "run", "crossing-straight", "--duration", "6",
+                             "--out", str(out), "--no-plots"], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        def devices() -> list[psutil.Process]:
+            # the forkserver's children are the device processes (router and shaper are exec'd)
+            found = []
+            for child in psutil.Process(proc.pid).children(recursive=True):
+                try:
+                    if "forkserver" in " ".join(child.cmdline()):
+                        found.extend(child.children())
+                except psutil.NoSuchProcess:
+                    continue
+            return found
+
+        victims = wait_for(lambda: (lambda d: d if len(d) == 2 else None)(devices()), 60, "two device processes")
+        wait_for(lambda: (out / "scenario.json").exists(), 30, "the run to start")
+        time.sleep(3.0)  # into the run
+        victims[0].kill()
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1, stderr[-2000:]
+    assert "1 device process(es) failed" in stdout
+    report = json.loads((out / "report.json").read_text())
+    assert len(report["device_failures"]) == 1
+    assert report["devices_reported"] == 1  # the other device's numbers are kept

@@ -213,7 +213,7 @@ def test_override_value_types_are_validated() -> None:
     with pytest.raises(ScenarioError) as info:
         sc.load_scenario("crossing-straight", ["devices.0.motion.speed_mps=fast"])
     assert str(info.value) == (
-        'scenario crossing-straight.toml: devices[0].motion.speed_mps: expected a number >= 0, got "fast"'
+        'scenario crossing-straight.toml: devices[0].motion.speed_mps: expected a number >= 0 and <= 100, got "fast"'
     )
 
 
@@ -235,7 +235,7 @@ motion = { kind = "crossing", speed_mps = "fast", distance_m = 8 }
     msg = _error(tmp_path, text)
     assert (
         msg
-        == 'scenario crossing.toml: devices[2].motion.speed_mps: expected a number >= 0, got "fast"'
+        == 'scenario crossing.toml: devices[2].motion.speed_mps: expected a number >= 0 and <= 100, got "fast"'
     )
     msg = _error(tmp_path, MINIMAL.replace("duration_s = 10", "duration_s = -1"))
     assert msg.endswith("duration_s: expected a number > 0, got -1")
@@ -252,7 +252,7 @@ motion = { kind = "crossing", speed_mps = "fast", distance_m = 8 }
     )
     assert 'got "zigzag"' in msg
     msg = _error(tmp_path, "seed = 1.5\n" + MINIMAL)
-    assert "seed: expected an integer, got 1.5" in msg
+    assert "seed: expected an integer >= 0 and <= 4294967295, got 1.5" in msg
     msg = _error(tmp_path, MINIMAL + '\n[road]\nlanes = "two"\n')
     assert 'road.lanes: expected an integer >= 1 and <= 12, got "two"' in msg
     msg = _error(tmp_path, MINIMAL.replace('id = "ped1"', 'id = "ped1"\nindoor = "yes"'))
@@ -349,3 +349,26 @@ def test_resolved_json_round_trip(tmp_path: Path) -> None:
         sc.load_resolved(path)
     with pytest.raises(ScenarioError, match="cannot read"):
         sc.load_resolved(tmp_path / "absent.json")
+
+
+@pytest.mark.parametrize(("override", "named"), [
+    ("channel.mcs=99", "channel.mcs: expected an integer >= 0 and <= 7, got 99"),
+    ("channel.cw=-1", "channel.cw: expected an integer >= 1 and <= 1023, got -1"),
+    ("channel.quantum_ms=0", "channel.quantum_ms: expected a number >= 0.5 and <= 100, got 0"),
+    ("channel.cell_precision=0", "channel.cell_precision: expected an integer >= 1 and <= 12, got 0"),
+    ("channel.range_m=-1", "channel.range_m: expected a number > 0 and <= 100000, got -1"),
+    ("channel.distances_m=[500,200,1]", "channel.distances_m: expected three increasing distances"),
+    ("safety.tick_s=0", "safety.tick_s: expected a number > 0 and <= 10, got 0"),
+    ("seed=-1", "seed: expected an integer >= 0 and <= 4294967295, got -1"),
+    ("devices.0.motion.speed_mps=1e12", "devices[0].motion.speed_mps: expected a number >= 0 and <= 100"),
+])
+def test_out_of_range_settings_are_named_when_the_scenario_loads(override: str, named: str) -> None:
+    """Not later, in the shaper or in a device process mid-run."""
+    with pytest.raises(ScenarioError) as info:
+        sc.load_scenario("crossing-straight", [override])
+    assert named in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_scenario_without_devices_is_refused(tmp_path: Path) -> None:
+    assert _error(tmp_path, 'name = "nobody"\n').endswith("devices: expected at least one device "
+                                                           "(a [[devices]] table or a [[groups]] one)")

@@ -6,7 +6,21 @@ Modules take these objects as plain values: nothing here reads files or the envi
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import msgspec
+from msgspec import Meta
+
+# bounds checked when a scenario loads (a value outside them is named in one line, instead
+# of failing in the shaper or a device mid-run)
+NonNeg = Annotated[float, Meta(ge=0)]
+Positive = Annotated[float, Meta(gt=0)]
+Seconds = Annotated[float, Meta(ge=0, le=3600)]
+Metres = Annotated[float, Meta(gt=0, le=100_000)]
+Dbm = Annotated[float, Meta(ge=-40, le=40)]
+Level = Annotated[float, Meta(ge=-200, le=0)]  # a receiver threshold (dBm)
+Exponent = Annotated[float, Meta(gt=0, le=10)]
+Bytes = Annotated[int, Meta(ge=0, le=4096)]
 
 
 class ChannelConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -14,38 +28,38 @@ class ChannelConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
 
     model: str = "three-log-distance"  # disc | log-distance | three-log-distance | two-ray
     fading: str = "nakagami"  # none | nakagami
-    range_m: float = 500.0  # the 'disc' model's fixed range
-    frequency_hz: float = 5.9e9
+    range_m: Metres = 500.0  # the 'disc' model's fixed range
+    frequency_hz: Positive = 5.9e9
     # log-distance: PL(d) = ref_loss_db + 10 * exponent * log10(d / 1 m)
     ref_loss_db: float = 46.68
-    exponent: float = 2.0
+    exponent: Exponent = 2.0
     # three-log-distance (ns-3): exponents per segment, segment edges in metres
-    exponents: tuple[float, float, float] = (1.9, 3.8, 3.8)
-    distances_m: tuple[float, float, float] = (1.0, 200.0, 500.0)
+    exponents: tuple[Exponent, Exponent, Exponent] = (1.9, 3.8, 3.8)
+    distances_m: tuple[Metres, Metres, Metres] = (1.0, 200.0, 500.0)  # increasing
     # two-ray ground: antenna heights
-    antenna_height_vehicle_m: float = 1.5
-    antenna_height_phone_m: float = 1.2
+    antenna_height_vehicle_m: Metres = 1.5
+    antenna_height_phone_m: Metres = 1.2
     # nakagami-m: m below / above the split distance
-    nakagami_m: tuple[float, float] = (1.5, 0.75)
-    nakagami_split_m: float = 80.0
-    tx_power_vehicle_dbm: float = 20.0
-    tx_power_phone_dbm: float = 10.0
-    sensitivity_dbm: float = -92.0
-    cca_dbm: float = -85.0  # preamble-detection / CCA busy threshold
-    noise_figure_db: float = 9.0
-    bandwidth_hz: float = 10e6
-    mcs: int = 2  # 0..7 -> 3, 4.5, 6, 9, 12, 18, 24, 27 Mb/s at 10 MHz
-    aifsn: int = 7
-    cw: int = 15
-    security_overhead_bytes: int = 0
-    wsmp_header_bytes: int = 7
-    mpdu_bytes: int | None = None  # fixed MPDU size overriding the computed one
-    base_latency_ms: float = 0.0
-    jitter_ms: float = 0.0
-    quantum_ms: float = 5.0  # shaper delivery batching quantum
+    nakagami_m: tuple[Annotated[float, Meta(ge=0.5, le=100)], Annotated[float, Meta(ge=0.5, le=100)]] = (1.5, 0.75)
+    nakagami_split_m: Metres = 80.0
+    tx_power_vehicle_dbm: Dbm = 20.0
+    tx_power_phone_dbm: Dbm = 10.0
+    sensitivity_dbm: Level = -92.0
+    cca_dbm: Level = -85.0  # preamble-detection / CCA busy threshold
+    noise_figure_db: Annotated[float, Meta(ge=0, le=40)] = 9.0
+    bandwidth_hz: Positive = 10e6
+    mcs: Annotated[int, Meta(ge=0, le=7)] = 2  # 0..7 -> 3, 4.5, 6, 9, 12, 18, 24, 27 Mb/s at 10 MHz
+    aifsn: Annotated[int, Meta(ge=1, le=15)] = 7
+    cw: Annotated[int, Meta(ge=1, le=1023)] = 15
+    security_overhead_bytes: Bytes = 0
+    wsmp_header_bytes: Bytes = 7
+    mpdu_bytes: Annotated[int, Meta(ge=1, le=4096)] | None = None  # fixed MPDU size overriding the computed one
+    base_latency_ms: Annotated[float, Meta(ge=0, le=10_000)] = 0.0
+    jitter_ms: Annotated[float, Meta(ge=0, le=10_000)] = 0.0
+    quantum_ms: Annotated[float, Meta(ge=0.5, le=100)] = 5.0  # shaper delivery batching quantum
     # how long the shaper keeps a window open for transmissions still on their way to it: a
     # saturated machine delays them, and a frame that misses its window is shifted later
-    hold_ms: float = 3.0
+    hold_ms: Annotated[float, Meta(ge=0, le=10_000)] = 3.0
     # "cell": one delivery per cell and quantum, a bit mask row per receiver (bounded message
     # rate at hundreds of receivers); "receiver": one delivery per receiver and quantum
     delivery: str = "cell"
@@ -54,24 +68,24 @@ class ChannelConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     # before its tick (what its application would have read by then): a fifth of the
     # messages at a 20 ms quantum, what hundreds of device processes on a few cores need
     schedule: str = "quantum"
-    cell_precision: int = 6  # geohash characters of the cells in the keys
+    cell_precision: Annotated[int, Meta(ge=1, le=12)] = 6  # geohash characters of the cells in the keys
 
 
 class SafetyConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Target classification and collision detection (paper IV.A, FACTS.md section 1)."""
 
-    t_drd_s: float = 2.5  # driver reaction delay
+    t_drd_s: Seconds = 2.5  # driver reaction delay
     d_max_a: float = -5.308  # d_max = d_max_a + d_max_b * v_brk  (m/s^2)
     d_max_b: float = -0.086
-    t_guard_s: float = 1.0
-    t_mod_s: float = 2.0
-    d_mod_mps2: float = -3.4  # AASHTO comfortable deceleration (paper gives none)
-    lane_width_m: float = 3.6
-    tick_s: float = 0.1
-    record_expiry_s: float = 1.0
-    prediction_horizon_s: float = 3.0
-    hysteresis_ticks: int = 3  # ticks a warning level must stay clear before it drops
-    stationary_speed_mps: float = 0.5
+    t_guard_s: Seconds = 1.0
+    t_mod_s: Seconds = 2.0
+    d_mod_mps2: Annotated[float, Meta(lt=0, ge=-20)] = -3.4  # AASHTO comfortable deceleration (paper gives none)
+    lane_width_m: Annotated[float, Meta(gt=0, le=20)] = 3.6
+    tick_s: Annotated[float, Meta(gt=0, le=10)] = 0.1
+    record_expiry_s: Annotated[float, Meta(gt=0, le=3600)] = 1.0
+    prediction_horizon_s: Seconds = 3.0
+    hysteresis_ticks: Annotated[int, Meta(ge=0, le=1000)] = 3  # ticks a warning level must stay clear before it drops
+    stationary_speed_mps: NonNeg = 0.5
 
 
 class CongestionConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -79,19 +93,19 @@ class CongestionConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
 
     phone_policy: str = "fixed"  # fixed | j2945 | etsi-dcc | paper
     vehicle_policy: str = "fixed"  # fixed | j2945
-    fixed_interval_s: float = 0.1
-    approach_range_m: float = 300.0  # 'paper': a vehicle closer than this, approaching, wakes the phone
-    cluster_radius_m: float = 3.0
-    min_vehicles_for_full_range: int = 3
+    fixed_interval_s: Annotated[float, Meta(gt=0, le=3600)] = 0.1
+    approach_range_m: Metres = 300.0  # 'paper': a vehicle closer than this, approaching, wakes the phone
+    cluster_radius_m: Annotated[float, Meta(ge=0, le=100)] = 3.0
+    min_vehicles_for_full_range: Annotated[int, Meta(ge=0, le=10_000)] = 3
 
 
 class PowerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Context awareness and the phone's energy model (paper IV.B)."""
 
     enabled: bool = False
-    stationary_gyro_std_dps: float = 0.5
-    stationary_dwell_s: float = 2.0
-    indoor_dwell_s: float = 2.0
-    in_vehicle_dwell_s: float = 2.0
-    no_vehicle_range_m: float = 500.0
-    no_vehicle_dwell_s: float = 3.0
+    stationary_gyro_std_dps: NonNeg = 0.5
+    stationary_dwell_s: Seconds = 2.0
+    indoor_dwell_s: Seconds = 2.0
+    in_vehicle_dwell_s: Seconds = 2.0
+    no_vehicle_range_m: Metres = 500.0
+    no_vehicle_dwell_s: Seconds = 3.0

@@ -8,7 +8,7 @@ local tangent plane; headings are compass degrees (clockwise from north).
     load_scenario("crossing-straight", ["devices.0.motion.speed_mps=12"])
 
 Errors are ScenarioError with one line naming the file, the field path and what was
-expected, e.g. ``scenario x.toml: devices[2].speed_mps: expected a number >= 0, got "fast"``.
+expected, e.g. ``scenario x.toml: devices[2].motion.speed_mps: expected a number >= 0 and <= 100, got "fast"``.
 Groups (``[[groups]]``) expand at load into ordinary devices, deterministically from the
 seed; the loaded Scenario holds the expanded devices and no groups.
 """
@@ -67,6 +67,8 @@ __all__ = [
 NonNeg = Annotated[float, Meta(ge=0)]
 Positive = Annotated[float, Meta(gt=0)]
 HeadingDeg = Annotated[float, Meta(ge=-360, le=360)]
+Speed = Annotated[float, Meta(ge=0, le=100)]  # m/s: 360 km/h covers every road user
+Accel = Annotated[float, Meta(ge=-20, le=20)]  # m/s^2
 Direction = Literal["left", "right"]
 DeviceKind = Literal["vehicle", "pedestrian", "cyclist", "road-worker", "passenger"]
 DEVICE_KINDS: tuple[str, ...] = ("vehicle", "pedestrian", "cyclist", "road-worker", "passenger")
@@ -151,9 +153,9 @@ class _Profiled(_Spec, frozen=True, kw_only=True, forbid_unknown_fields=True):
     start_e_m: float = 0.0
     start_n_m: float = 0.0
     heading_deg: HeadingDeg = 0.0
-    speed_mps: NonNeg = 0.0
-    accel_mps2: float = 0.0
-    target_speed_mps: NonNeg | None = None
+    speed_mps: Speed = 0.0
+    accel_mps2: Accel = 0.0
+    target_speed_mps: Speed | None = None
     start_at_s: NonNeg = 0.0
     brake_at_s: NonNeg | None = None
     brake_decel_mps2: Positive = 4.0
@@ -190,7 +192,7 @@ class Crossing(_Spec, tag="crossing", tag_field="kind", frozen=True, kw_only=Tru
     start_e_m: float = 0.0
     start_n_m: float = 0.0
     heading_deg: HeadingDeg = 0.0
-    speed_mps: NonNeg = 1.4
+    speed_mps: Speed = 1.4
     start_at_s: NonNeg = 0.0
     distance_m: Positive
 
@@ -202,7 +204,7 @@ class Along(_Spec, tag="along", tag_field="kind", frozen=True, kw_only=True):
     start_e_m: float = 0.0
     start_n_m: float = 0.0
     heading_deg: HeadingDeg = 0.0
-    speed_mps: NonNeg = 1.4
+    speed_mps: Speed = 1.4
     start_at_s: NonNeg = 0.0
     distance_m: Positive | None = None
 
@@ -270,7 +272,7 @@ class GroupSpec(_Spec, frozen=True, kw_only=True):
     box_m: tuple[float, float, float, float] | None = None
     motion: Literal["along", "stationary"] = "along"
     direction: Literal["random", "forward", "backward"] = "random"
-    speed_mps: tuple[NonNeg, NonNeg] = (1.0, 1.6)
+    speed_mps: tuple[Speed, Speed] = (1.0, 1.6)
     stop_at_road_end: bool = True
     type_known: bool = True
     heading_known: bool = True
@@ -287,7 +289,7 @@ class Scenario(_Spec, frozen=True, kw_only=True):
 
     name: str = ""
     description: str = ""
-    seed: int = 0
+    seed: Annotated[int, Meta(ge=0, le=2**32 - 1)] = 0
     duration_s: Positive = 20.0
     # > 1: the whole emulation (ticks, air, latency, timestamps) runs this many times slower
     # than the wall, so a machine emulates that many times the load it could in real time
@@ -344,7 +346,7 @@ def _bound_text(t: Any) -> str:
     for attr, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
         v = getattr(t, attr, None)
         if v is not None:
-            parts.append(f"{sym} {v:g}")
+            parts.append(f"{sym} {v}" if isinstance(v, int) else f"{sym} {v:g}")
     return (" " + " and ".join(parts)) if parts else ""
 
 
@@ -758,6 +760,11 @@ def _resolve(s: Scenario, source: str) -> Scenario:
                 f"{section}.{option}",
                 f"expected one of {', '.join(json.dumps(c) for c in choices)}, got {_show(value)}",
             )
+    d = s.channel.distances_m
+    if not d[0] < d[1] < d[2]:
+        raise _fail(source, "channel.distances_m", f"expected three increasing distances, got {list(d)}")
+    if not s.devices and not s.groups:
+        raise _fail(source, "devices", "expected at least one device (a [[devices]] table or a [[groups]] one)")
     if s.road.kind == "curve" and s.road.radius_m is None:
         raise _fail(source, "road.radius_m", 'needed when road.kind = "curve"')
     for i, d in enumerate(s.devices):
