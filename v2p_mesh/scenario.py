@@ -760,9 +760,9 @@ def _resolve(s: Scenario, source: str) -> Scenario:
                 f"{section}.{option}",
                 f"expected one of {', '.join(json.dumps(c) for c in choices)}, got {_show(value)}",
             )
-    d = s.channel.distances_m
-    if not d[0] < d[1] < d[2]:
-        raise _fail(source, "channel.distances_m", f"expected three increasing distances, got {list(d)}")
+    edges = s.channel.distances_m
+    if not edges[0] < edges[1] < edges[2]:
+        raise _fail(source, "channel.distances_m", f"expected three increasing distances, got {list(edges)}")
     if not s.devices and not s.groups:
         raise _fail(source, "devices", "expected at least one device (a [[devices]] table or a [[groups]] one)")
     if s.road.kind == "curve" and s.road.radius_m is None:
