@@ -28,11 +28,42 @@ SMALL_RUNTIME = (
 )
 
 
+ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "unixsock-stream", "ws")
+
+
+def endpoint_problem(ep: str) -> str | None:
+    """What is wrong with a zenoh endpoint (None: nothing), e.g. for ``tcp/127.0.0.1:7447``."""
+    proto, _, addr = ep.partition("/")
+    if proto not in ENDPOINT_PROTOCOLS or not addr:
+        return (f"expected an endpoint PROTO/ADDRESS such as tcp/127.0.0.1:7447 "
+                f"(PROTO one of {', '.join(ENDPOINT_PROTOCOLS)}), got {ep!r}")
+    return None
+
+
+def check_endpoints(endpoints: Sequence[str], what: str) -> None:
+    for ep in endpoints:
+        problem = endpoint_problem(ep)
+        if problem:
+            raise ConfigError(f"{what}: {problem}")
+
+
+def zenoh_error_text(exc: BaseException) -> str:
+    """A zenoh error in one line, without the Rust source location it carries."""
+    text = str(exc).strip().split(" at /")[0]  # drop the Rust source location
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    if not lines:
+        return type(exc).__name__
+    if lines[0].startswith("-->"):  # a parser's report: where (line:column), then what
+        said = [ln.lstrip("= ").strip() for ln in lines if ln.startswith("=")]
+        return f"at {lines[0][3:].strip()}: {said[-1] if said else lines[-1]}".rstrip(" .")
+    return lines[0].rstrip(" .")
+
+
 def _set(conf: Any, path: str, value: object) -> None:
     try:
         conf.insert_json5(path, json.dumps(value))
     except Exception as exc:  # zenoh.ZError
-        raise ConfigError(f"zenoh config {path}={value!r}: {exc}") from exc
+        raise ConfigError(f"zenoh config {path}={value!r}: {zenoh_error_text(exc)}") from exc
 
 
 def router_config(
@@ -53,10 +84,12 @@ def router_config(
         try:
             conf = zenoh.Config.from_file(str(path))
         except Exception as exc:
-            raise ConfigError(f"router config file {path}: {exc}") from exc
+            raise ConfigError(f"router config file {path}: {zenoh_error_text(exc)}") from exc
     else:
         conf = zenoh.Config()
     _set(conf, "mode", "router")
+    check_endpoints(listen, "listen endpoint")
+    check_endpoints(connect, "router to connect to")
     if listen:
         _set(conf, "listen/endpoints", list(listen))
     if connect:
@@ -77,6 +110,7 @@ def client_config(connect: Sequence[str], timeout_ms: int = 10_000) -> Any:
 
     if not connect:
         raise ConfigError("no router endpoint to connect to (give --router tcp/HOST:PORT)")
+    check_endpoints(connect, "router endpoint")
     conf = zenoh.Config()
     _set(conf, "mode", "client")
     _set(conf, "connect/endpoints", list(connect))
@@ -92,9 +126,7 @@ def open_session(conf: Any, what: str) -> Any:
     try:
         return zenoh.open(conf)
     except Exception as exc:
-        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        text = text.split(" at /")[0].rstrip()  # drop zenoh's Rust source location
-        raise TransportError(f"{what}: {text}") from exc
+        raise TransportError(f"{what}: {zenoh_error_text(exc)}") from exc
 
 
 class ZenohSubscription:

@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from v2p_mesh.argtypes import positive_float
+
 
 def run(scenario: Any, seconds: float, profile: str | None = None, progress: bool = True,
         cold_mb: float = 0.0) -> dict[str, Any]:
@@ -83,7 +85,7 @@ def main(argv: Sequence[str]) -> int:
 
     p = argparse.ArgumentParser(prog="v2p bench device", description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="congestion-study")
-    p.add_argument("--seconds", type=float, default=5.0, help="simulated seconds (default 5)")
+    p.add_argument("--seconds", type=positive_float, default=5.0, help="simulated seconds (default 5)")
     p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE")
     p.add_argument("--profile", metavar="FILE", help="cProfile of the device ticks")
     p.add_argument("--json", metavar="FILE", help="also write the numbers here")
@@ -94,6 +96,10 @@ def main(argv: Sequence[str]) -> int:
     if not 0 <= a.cold <= 4096:
         print(f"v2p bench device: error: --cold must be from 0 to 4096 MB, got {a.cold:g}", file=sys.stderr)
         return 2
+    for opt, path in (("--json", a.json), ("--profile", a.profile)):
+        if path and not Path(path).resolve().parent.is_dir():
+            print(f"v2p bench device: error: {opt} {path}: no such directory {Path(path).parent}", file=sys.stderr)
+            return 2
     try:
         scenario = load_scenario(a.scenario, a.set)
     except V2PError as exc:

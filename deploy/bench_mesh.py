@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from v2p_mesh.argtypes import positive_float
+
 SLOTS = 5  # the study's delivery slots (channel.schedule = "tick", 20 ms quanta)
 
 
@@ -140,7 +142,7 @@ def raw_baseline(n: int, duration_s: float, out: Path, delivery_bytes: int = 0,
 
 def main(argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(prog="v2p bench mesh", description=__doc__.splitlines()[0])
-    p.add_argument("--duration", type=float, default=20.0, metavar="S")
+    p.add_argument("--duration", type=positive_float, default=20.0, metavar="S")
     p.add_argument("--scenario", default="congestion-study")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
     p.add_argument("--out", default=None, metavar="DIR")

@@ -23,6 +23,7 @@ from typing import Any
 import msgspec
 
 from devices.clock import parse_dilation
+from v2p_mesh.argtypes import positive_float
 from v2p_mesh.errors import ConfigError, V2PError
 
 DEFAULT_SCENARIO = "congestion-study"
@@ -50,7 +51,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="PATH=VALUE",
         help="scenario override for every run, e.g. --set groups.0.count=100 (repeatable)",
     )
-    c.add_argument("--duration", type=float, metavar="S", help="scenario duration in seconds")
+    c.add_argument("--duration", type=positive_float, metavar="S", help="scenario duration in seconds")
     c.add_argument(
         "--out", metavar="DIR", help="output directory (default: runs/congestion-eval-<time>)"
     )
@@ -89,7 +90,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     c.add_argument(
         "--start-timeout",
-        type=float,
+        type=positive_float,
         default=180.0,
         metavar="S",
         help="how long each run may take to bring every device up",

@@ -14,7 +14,6 @@ import threading
 from collections.abc import Sequence
 
 from bridge.zenoh_transport import open_session, raise_priority, router_config
-from v2p_mesh.errors import ConfigError
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
@@ -31,17 +30,9 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     return p.parse_args(list(argv))
 
 
-def _check_endpoint(ep: str) -> None:
-    proto, _, addr = ep.partition("/")
-    if proto not in ("tcp", "udp", "tls", "quic", "unixsock-stream", "ws") or not addr:
-        raise ConfigError(f"bad endpoint {ep!r}: expected PROTO/ADDRESS, e.g. tcp/127.0.0.1:7447")
-
-
 def main(argv: Sequence[str]) -> int:
     args = parse_args(argv)
     listen = args.listen or ["tcp/127.0.0.1:7447"]
-    for ep in [*listen, *args.connect]:
-        _check_endpoint(ep)
     conf = router_config(listen, args.connect, args.config, args.max_sessions, args.accept_pending)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -26,6 +26,7 @@ import msgspec
 
 from deploy.services import Service, start_router
 from devices.clock import Timebase, parse_dilation
+from v2p_mesh.argtypes import positive_float
 from v2p_mesh.errors import ConfigError, TransportError
 
 
@@ -46,7 +47,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress, no timeline")
     p.add_argument("--asn", nargs="+", default=[], metavar="FILE",
                    help="encode and decode with your own licensed official J2735 ASN.1 files instead of the built-in module")
-    p.add_argument("--start-timeout", type=float, default=90.0, metavar="S",
+    p.add_argument("--start-timeout", type=positive_float, default=90.0, metavar="S",
                    help="how long to wait for every device to come up")
     p.add_argument("--deterministic", action="store_true",
                    help="run every device and the shaper in this one process on a simulated clock, without "
@@ -137,6 +138,9 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
         overrides.append(f"duration_s={args.duration}")
     if args.shapers < 1:
         raise ConfigError(f"--shapers must be >= 1, got {args.shapers}")
+    from bridge.zenoh_transport import check_endpoints
+
+    check_endpoints(args.router, "--router")
     deterministic = getattr(args, "deterministic", False)
     if deterministic:
         for given, what in ((args.router, "--router"), (args.shapers != 1, "--shapers"),
@@ -154,6 +158,8 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
         J2735Codec(list(asn_files))  # fail here, once, with the codec's one-line error
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{stamp}"
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file, not a directory")
     out.mkdir(parents=True, exist_ok=True)
     for stale in (out / "devices").glob("*.json") if (out / "devices").exists() else []:
         stale.unlink()

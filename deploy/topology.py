@@ -63,7 +63,6 @@ __all__ = [
 
 Name = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_-]{1,40}$")]
 Positive = Annotated[float, Meta(gt=0)]
-ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "unixsock-stream", "ws")
 _AUTO_CELLS = re.compile(r"auto-([1-9][0-9]*)")
 
 
@@ -307,10 +306,11 @@ def list_topologies() -> list[tuple[str, str]]:
 
 
 def _check_endpoint(ep: str, where: str, source: str) -> None:
-    proto, _, addr = ep.partition("/")
-    if proto not in ENDPOINT_PROTOCOLS or not addr:
-        raise ConfigError(f"topology {source}: {where}: expected an endpoint PROTO/ADDRESS "
-                          f"(PROTO one of {', '.join(ENDPOINT_PROTOCOLS)}), got {ep!r}")
+    from bridge.zenoh_transport import endpoint_problem
+
+    problem = endpoint_problem(ep)
+    if problem:
+        raise ConfigError(f"topology {source}: {where}: {problem}")
 
 
 def _check(t: Topology, source: str) -> None:

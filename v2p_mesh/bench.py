@@ -16,7 +16,9 @@ BENCHES = {
 def main(argv: Sequence[str]) -> int:
     args = list(argv)
     if not args or args[0] not in BENCHES:
+        got = f"unknown benchmark {args[0]!r}" if args else "which benchmark?"
         print(f"usage: v2p bench {{{'|'.join(BENCHES)}}} [OPTIONS]", file=sys.stderr)
+        print(f"v2p bench: error: {got} (one of: {', '.join(BENCHES)})", file=sys.stderr)
         return 2
     module = importlib.import_module(BENCHES[args[0]])
     return int(module.main(args[1:]) or 0)

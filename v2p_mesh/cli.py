@@ -68,6 +68,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except V2PError as exc:
         print(f"v2p {name}: error: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:  # a path given on the command line: missing, a file for a directory, ...
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"v2p {name}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"v2p {name}: interrupted", file=sys.stderr)
         return 130

@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from v2p_mesh.argtypes import positive_int
 from v2p_mesh.j2735.codec import PART_II_TYPES, J2735Codec, default_codec
 from v2p_mesh.j2735.compiler import compile_modules
 from v2p_mesh.j2735.messages import (
@@ -149,9 +150,9 @@ def run(number: int, repeat: int, codec: J2735Codec | None = None) -> list[dict[
 
 def main(argv: Sequence[str]) -> int:
     parser = argparse.ArgumentParser(prog="v2p bench codec", description=__doc__.splitlines()[0])
-    parser.add_argument("--number", type=int, default=300, help="calls per timing (default 300)")
+    parser.add_argument("--number", type=positive_int, default=300, help="calls per timing (default 300)")
     parser.add_argument(
-        "--repeat", type=int, default=7, help="timings per case, best kept (default 7)"
+        "--repeat", type=positive_int, default=7, help="timings per case, best kept (default 7)"
     )
     args = parser.parse_args(list(argv))
     rows = run(args.number, args.repeat)
