@@ -12,11 +12,14 @@ from typing import Any
 
 from v2p_mesh import geohash
 from v2p_mesh.errors import ConfigError
-from v2p_mesh.keys import CELL_PRECISION
 
 
-def visited_cells(scenario: Any, precision: int = CELL_PRECISION, step_s: float = 1.0) -> list[str]:
+def visited_cells(scenario: Any, precision: int | None = None, step_s: float = 1.0) -> list[str]:
+    """The cells (of the scenario's ``channel.cell_precision`` unless given) its devices visit."""
     from v2p_mesh.geodesy import LocalFrame
+
+    if precision is None:
+        precision = scenario.channel.cell_precision
     from v2p_mesh.mobility import state_at
 
     o = scenario.origin
@@ -31,8 +34,12 @@ def visited_cells(scenario: Any, precision: int = CELL_PRECISION, step_s: float 
     return sorted(cells)
 
 
-def split_cells(scenario: Any, n_shapers: int, precision: int = CELL_PRECISION) -> list[list[str] | None]:
-    """One cell list per shaper; ``[None]`` (= every cell) for a single shaper."""
+def split_cells(scenario: Any, n_shapers: int, precision: int | None = None) -> list[list[str] | None]:
+    """One cell list per shaper; ``[None]`` (= every cell) for a single shaper. Cells are of
+    the scenario's ``channel.cell_precision`` unless ``precision`` is given: the keys the
+    devices publish on have that many characters."""
+    if precision is None:
+        precision = scenario.channel.cell_precision
     if n_shapers < 1:
         raise ConfigError(f"need at least one shaper, got {n_shapers}")
     if n_shapers == 1:

@@ -158,3 +158,14 @@ def test_launchers_build_commands() -> None:
     assert plan.routers[0].control == "tcp/10.1.2.3:7447"
     with pytest.raises(ConfigError, match="port 'auto' only works on a local host"):
         resolve(parse_topology(BASE, "t.toml", ['hosts.0={name="h", launcher="ssh", ssh="me@10.1.2.3"}']))
+
+
+def test_shapers_split_cells_of_the_scenarios_own_precision() -> None:
+    """``v2p run --shapers N``: the owned cells are those of the keys the devices publish on."""
+    from deploy.sharding import split_cells
+    from v2p_mesh.scenario import load_scenario
+
+    scenario = load_scenario("crossing-straight", ["origin.lat_deg=39.65", "channel.cell_precision=7"])
+    parts = split_cells(scenario, 2)
+    assert all(part and all(len(c) == 7 for c in part) for part in parts)
+    assert sorted(c for part in parts for c in part or []) == visited_cells(scenario)
