@@ -362,7 +362,8 @@ def down(state_path: Path = DEFAULT_STATE, plots: bool = True, report: bool = Tr
     for role in ("group", "shaper", "router"):
         for svc in services:
             if svc["role"] == role:
-                stop_service(svc, 15.0 if role != "router" else 5.0)
+                # a shaper that fell behind still writes its channel metrics: give it time
+                stop_service(svc, {"group": 15.0, "shaper": 60.0}.get(role, 5.0))
     shutil.rmtree(state.get("control_dir", "/nonexistent"), ignore_errors=True)
     state["status"] = "down"
     state["stopped_at"] = time.time()
@@ -372,7 +373,8 @@ def down(state_path: Path = DEFAULT_STATE, plots: bool = True, report: bool = Tr
     run = Path(state["run_dir"])
     scenario = load_resolved(run / "scenario.json")
     rep = build_report(scenario, run, [], {}, up_s=state.get("up_s"), wall_s=time.time() - state["started_at"],
-                       interrupted=False, plots=plots)
+                       interrupted=False, plots=plots,
+                       expected_shapers=[svc["name"] for svc in services if svc["role"] == "shaper"])
     rep["topology"] = state["topology"]
     rep["run_id"] = state["run_id"]
     write_report(run, rep)

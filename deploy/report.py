@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import statistics
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -53,8 +54,10 @@ def _tick_cpu_by_kind(devices: list[dict[str, Any]]) -> dict[str, float]:
 
 def build_report(scenario: Any, out: Path, events: list[dict[str, Any]], pss_samples: dict[str, float],
                  up_s: float | None, wall_s: float, interrupted: bool, plots: bool = True,
-                 exit_codes: dict[str, int | None] | None = None, mode: str = "mesh") -> dict[str, Any]:
-    """``mode``: "mesh" (a process per device on Zenoh) or "deterministic" (``deploy.simulate``)."""
+                 exit_codes: dict[str, int | None] | None = None, mode: str = "mesh",
+                 expected_shapers: Sequence[str] = ()) -> dict[str, Any]:
+    """``mode``: "mesh" (a process per device on Zenoh) or "deterministic" (``deploy.simulate``);
+    ``expected_shapers``: the shapers that should have written channel metrics."""
     devices = _read_json_dir(out / "devices")
     reported = {d.get("device") for d in devices}
     failures = [{"device": k, "exit_code": v} for k, v in sorted((exit_codes or {}).items())
@@ -97,6 +100,7 @@ def build_report(scenario: Any, out: Path, events: list[dict[str, Any]], pss_sam
         "cpu_ms_per_s_per_device": _cpu_by_kind(devices),
         "tick_cpu_ms_per_device": _tick_cpu_by_kind(devices),
         "shapers": [s.get("summary", {}) for s in shapers],
+        "missing_shapers": sorted(set(expected_shapers) - {s.get("summary", {}).get("name") for s in shapers}),
         "device_failures": failures,
     }
     if shapers:
@@ -143,6 +147,10 @@ def print_summary(report: dict[str, Any]) -> None:
     failures = report.get("device_failures") or []
     if failures:
         print(f"  WARNING: {len(failures)} device process(es) failed (first: {failures[0]}); see logs/devices.log")
+    missing = report.get("missing_shapers") or []
+    if missing:
+        print(f"  WARNING: shaper(s) {', '.join(missing)} wrote no channel metrics (stopped before they finished?): "
+              "the channel figures cover the other shapers' cells only")
     ch = report.get("channel")
     if ch:
         print(f"  channel: CBP mean {100 * (ch.get('cbp_mean') or 0):.1f} %, drops {ch.get('drops')}")

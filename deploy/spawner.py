@@ -301,7 +301,8 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
         progress.done()
     exit_codes = {spec.id: p.exitcode for spec, p in zip(devices, procs, strict=False)}
     report = build_report(scenario, out, events, pss_samples, up_s=up_s, wall_s=time.time() - t_wall0,
-                          interrupted=interrupted, plots=not args.no_plots, exit_codes=exit_codes)
+                          interrupted=interrupted, plots=not args.no_plots, exit_codes=exit_codes,
+                          expected_shapers=[f"shaper{i}" for i in range(args.shapers)])
     report["services_cpu_s"] = services_cpu
     report["out"] = str(out)
     run_s = scenario.wall_duration_s if not interrupted else None

@@ -90,7 +90,9 @@ class ChannelMetrics:
         if receivers is not None:
             sel = np.asarray(receivers)
             own = sel.astype(bool) if sel.dtype == bool else np.isin(np.arange(n), sel)
-        self.frames += int(res.frame_ref.size)
+        # a frame is counted by the shaper that owns its sender (several shapers resolve the
+        # frames near their cells' edges)
+        self.frames += int(res.frame_ref.size if receivers is None else own[res.frame_sender].sum())
         self.queue_drops += len(res.queue_dropped_ref)
         nf = res.frame_ref.size
         if nf == 0 and not res.cbp.size:
