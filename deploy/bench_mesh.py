@@ -57,11 +57,13 @@ def _raw_device(endpoint: str, index: int, start_ns: int, duration_s: float, rx_
 
 
 def raw_baseline(n: int, duration_s: float, out: Path, delivery_bytes: int = 0,
-                 receivers_per_delivery: int = 40, start_in_s: float = 8.0) -> dict[str, Any]:
+                 receivers_per_delivery: int = 40, start_in_s: float = 8.0, quantum_ms: float = 20.0,
+                 slots: int = SLOTS) -> dict[str, Any]:
     """N processes on the study's clock through one router, each putting 60 bytes at 10 Hz
     to one subscriber. With ``delivery_bytes``, each also receives one batch of that size
-    per tick, shared by ``receivers_per_delivery`` processes and published by this process
-    in the study's slots: the study's traffic without any device module, i.e. the floor
+    per slot (``slots`` per tick: the study's ``schedule = "tick"``; 1: a batch every
+    ``quantum_ms``, an upper bound where the study's shaper had nothing to deliver in some
+    quanta), shared by ``receivers_per_delivery`` processes and published by this process: the study's traffic without any device module, i.e. the floor
     that Python processes, zenoh and the kernel cost before a device does any work."""
     from bridge.zenoh_transport import ZenohTransport, use_small_runtime
     from deploy.services import start_router
@@ -73,11 +75,11 @@ def raw_baseline(n: int, duration_s: float, out: Path, delivery_bytes: int = 0,
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(["zenoh", "numpy", "devices.clock", "bridge.zenoh_transport"])
         results = ctx.Queue()
-        per_key = max(1, receivers_per_delivery)
-        groups = max(1, round(n / (SLOTS * per_key)))  # receive keys per slot (the study's batches/s)
+        per_key = min(n, max(1, receivers_per_delivery))
+        groups = max(1, round(n / (slots * per_key)))  # receive keys per slot (the study's batches/s)
 
         def rx_key(i: int) -> str | None:
-            return f"bench/raw/rx/{i % SLOTS}/{(i // SLOTS) % groups}" if delivery_bytes else None
+            return f"bench/raw/rx/{i % slots}/{(i // slots) % groups}" if delivery_bytes else None
 
         with ZenohTransport([ep], what="raw subscriber") as sub_t:
             sub = sub_t.subscribe("bench/raw/tx/**", capacity=1_000_000, timestamped=True)
@@ -93,14 +95,14 @@ def raw_baseline(n: int, duration_s: float, out: Path, delivery_bytes: int = 0,
             lat: list[int] = []
             count = published = 0
             end = start_ns + int(duration_s * 1e9) + 500_000_000
-            quantum_ns = 100_000_000 // SLOTS
+            quantum_ns = int(quantum_ms * 1e6)
             next_q = start_ns
             last_q = start_ns + int(duration_s * 1e9)
             cpu0 = time.process_time()
             while time.time_ns() < end:
                 now = time.time_ns()
                 if delivery_bytes and next_q <= now and next_q < last_q:
-                    slot = (next_q - start_ns) // quantum_ns % SLOTS
+                    slot = (next_q - start_ns) // quantum_ns % slots
                     for g in range(groups):
                         sub_t.publish(f"bench/raw/rx/{slot}/{g}", batch)
                         published += 1
@@ -155,7 +157,8 @@ def main(argv: Sequence[str]) -> int:
 
     out = Path(a.out or f"runs/bench-mesh-{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
-    n = len(load_scenario(a.scenario, a.overrides).devices)
+    scenario = load_scenario(a.scenario, a.overrides)
+    n = len(scenario.devices)
     run_argv = [a.scenario, "--duration", str(a.duration), "--out", str(out / "run"), "--no-plots", "--quiet"]
     for o in a.overrides:
         run_argv += ["--set", o]
@@ -170,8 +173,14 @@ def main(argv: Sequence[str]) -> int:
     n_deliveries = sum(s.get("deliveries_published", 0) for s in shapers)
     # the study's traffic in real time: its mean batch, shared by as many receivers
     batch = int(sum(s.get("delivery_bytes", 0) for s in shapers) / n_deliveries) if n_deliveries else 0
-    per_batch = round(report["devices"] * 10 * report["duration_s"] / n_deliveries) if n_deliveries else 0
-    raw = None if a.skip_raw else raw_baseline(n, a.duration, out / "raw", batch, per_batch)
+    from v2p_mesh.delivery import delivery_slots
+
+    slots = delivery_slots(scenario.channel)
+    # each receiver gets one batch per tick in its slot, or one every quantum
+    batches_per_s = 10.0 if slots > 1 else 1000.0 / scenario.channel.quantum_ms
+    per_batch = round(report["devices"] * batches_per_s * report["duration_s"] / n_deliveries) if n_deliveries else 0
+    raw = None if a.skip_raw else raw_baseline(n, a.duration, out / "raw", batch, per_batch,
+                                               quantum_ms=scenario.channel.quantum_ms, slots=slots)
     result = {
         "devices": report["devices"],
         "time_dilation": dilation,
@@ -192,7 +201,7 @@ def main(argv: Sequence[str]) -> int:
         "raw": raw,
     }
     (out / "bench.json").write_text(json.dumps(result, indent=2))
-    print(f"congestion study: {result['devices']} device processes up in {result['startup_s']} s")
+    print(f"{scenario.name}: {result['devices']} device processes up in {result['startup_s']} s")
     if dilation != 1.0:
         print(f"  time dilation       x{dilation:g} (10 Hz emulated = {10 / dilation:.3g} Hz on the wall; "
               "rates below per wall second, latency in emulated ms)")
@@ -207,7 +216,7 @@ def main(argv: Sequence[str]) -> int:
     print(f"  shaper behind       {result['shaper_tx_late']} late transmissions, "
           f"{result['shaper_loop_overruns']} loop overruns")
     if raw:
-        print(f"raw zenoh, the study's traffic with no device modules (real time): {raw['processes']} processes")
+        print(f"raw zenoh, the same traffic with no device modules (real time): {raw['processes']} processes")
         print(f"  sent                {raw['msgs_per_s']:.0f} msg/s (of {raw['expected_per_s']}), latency p50 / p99 "
               f"{raw['latency_ms_p50']} / {raw['latency_ms_p99']} ms")
         if raw["delivery_bytes"]:

@@ -17,7 +17,7 @@ from bridge.zenoh_transport import open_session, raise_priority, router_config
 
 
 def parse_args(argv: Sequence[str]) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="v2p router", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="v2p router", description=" ".join(__doc__.split("\n\n")[0].split()))
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="endpoint to listen on (repeatable), default tcp/127.0.0.1:7447")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",

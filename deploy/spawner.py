@@ -45,8 +45,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shapers", type=int, default=1, help="number of shaper processes (cells split between them)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress, no timeline")
-    p.add_argument("--asn", nargs="+", default=[], metavar="FILE",
-                   help="encode and decode with your own licensed official J2735 ASN.1 files instead of the built-in module")
+    p.add_argument("--asn", nargs="+", action="extend", default=[], metavar="FILE",
+                   help="encode and decode with your own licensed official J2735 ASN.1 files instead of the built-in "
+                        "module (several after one --asn, or --asn repeated)")
     p.add_argument("--start-timeout", type=positive_float, default=90.0, metavar="S",
                    help="how long to wait for every device to come up")
     p.add_argument("--deterministic", action="store_true",

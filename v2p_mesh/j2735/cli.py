@@ -47,7 +47,7 @@ def _parser() -> argparse.ArgumentParser:
             action="append",
             default=None,
             metavar="FILE",
-            help="your own J2735 ASN.1 file(s)",
+            help="your own licensed J2735 ASN.1 file; repeat --asn for each file (the input file follows)",
         )
     return parser
 
