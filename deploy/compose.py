@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -218,7 +219,11 @@ def up(topology: str | os.PathLike[str], state_path: Path = DEFAULT_STATE, scena
     run_id = uuid.uuid4().hex[:12]
     control_dir = _control_dir(run_id)
     control_dir.mkdir(parents=True, exist_ok=True)
-    plan = resolve(topo, scenario_overrides, devices, control_dir)
+    try:
+        plan = resolve(topo, scenario_overrides, devices, control_dir)
+    except BaseException:
+        shutil.rmtree(control_dir, ignore_errors=True)  # a refused topology leaves nothing behind
+        raise
     stamp = time.strftime("%Y%m%d-%H%M%S")
     run = Path(run_dir or topo.settings.run_dir or Path("runs") / f"{topo.name}-{stamp}").resolve()
     run.mkdir(parents=True, exist_ok=True)
@@ -335,7 +340,6 @@ def down(state_path: Path = DEFAULT_STATE, plots: bool = True, report: bool = Tr
          wait_s: float = 0.0) -> dict[str, Any] | None:
     """Stop what ``up`` started (devices first so they write their stats, then shapers,
     then routers) and write the run report; returns it (None if nothing was up)."""
-    import shutil
 
     from deploy.report import build_report, write_report
     from v2p_mesh.scenario import load_resolved
@@ -563,7 +567,11 @@ def down_main(argv: Sequence[str]) -> int:
     if a.wait and state is not None and state.get("start_ns"):
         wall_s = state["duration_s"] * state.get("time_dilation", 1.0)
         wait = max(0.0, (state["start_ns"] - time.time_ns()) / 1e9 + wall_s + 15.0)
-    rep = down(path, plots=not a.no_plots, wait_s=wait)
+    failed = state is not None and state.get("status") == "failed"
+    rep = down(path, plots=not a.no_plots, wait_s=wait, report=not failed)
+    if failed:
+        print("down: the last 'v2p up' failed before its scenario started: stopped what it had started, no report")
+        return 0
     if rep is None:
         print("down: nothing running")
         return 0

@@ -311,6 +311,19 @@ def plot_steps(rows: list[dict[str, Any]], out: Path) -> list[str]:
 # ---------------------------------------------------------------- CLI
 
 
+def _check_steps(topology: str, steps: Sequence[int], hold_s: float, scenario_overrides: Sequence[str],
+                 topology_overrides: Sequence[str]) -> None:
+    """Refuse a topology, an override or a step the scenario cannot give before the first
+    step runs, not after the earlier ones (the largest step is the one that can fail)."""
+    import tempfile
+
+    from deploy.topology import load_topology, resolve
+
+    topo = load_topology(topology, topology_overrides)
+    with tempfile.TemporaryDirectory(prefix="v2p-check-") as tmp:
+        resolve(topo, [*scenario_overrides, f"duration_s={hold_s}"], max(steps), Path(tmp))
+
+
 def _steps(text: str) -> list[int]:
     try:
         steps = [int(x) for x in text.split(",") if x.strip()]
@@ -353,6 +366,7 @@ def main(argv: Sequence[str]) -> int:
             elif "holding" not in text:
                 print(("\r\x1b[2K" if sys.stderr.isatty() else "") + text, file=sys.stderr, flush=True)
 
+    _check_steps(topology, steps, a.hold, a.overrides, topo_over)
     report = ramp(topology, steps, a.hold, a.out, a.knee_miss, a.max_steps, a.overrides, topo_over, say,
                   plots=not a.no_plots)
     print(f"{'N':>5} {'miss%':>7} {'sent/s':>8} {'dlv/s':>9} {'p50ms':>7} {'p99ms':>8} {'xs99ms':>7} "

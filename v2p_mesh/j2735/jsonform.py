@@ -42,7 +42,8 @@ def _hex(value: Any, path: str) -> bytes:
     try:
         return bytes.fromhex(value)
     except (TypeError, ValueError):
-        raise CodecError(f"{path}: {value!r} is not a hex string") from None
+        shown = repr(value) if len(repr(value)) <= 60 else f"a {type(value).__name__}"
+        raise CodecError(f"{path}: expected a hex string, got {shown}") from None
 
 
 def from_json(asn_type: Any, value: Any, path: str) -> Any:
@@ -100,7 +101,12 @@ def frame_from_json(codec: J2735Codec, obj: Any) -> dict[str, Any]:
     if not isinstance(obj, dict) or "messageId" not in obj or "value" not in obj:
         raise CodecError("MessageFrame: needs 'messageId' and 'value'")
     msg_id, value = obj["messageId"], obj["value"]
-    asn_type = codec.message_asn_type(msg_id) if isinstance(msg_id, int) else None
+    if not isinstance(msg_id, int) or isinstance(msg_id, bool) or not 0 <= msg_id <= 32767:
+        raise CodecError(f"MessageFrame.messageId: expected an integer 0..32767, got {msg_id!r}")
+    asn_type = codec.message_asn_type(msg_id)
+    if asn_type is None and not isinstance(value, str):
+        raise CodecError(f"MessageFrame.value: messageId {msg_id} has no known type here (known: 20 BSM, "
+                         "32 PSM): give its value as a hex string")
     if asn_type is None or isinstance(value, str):
         return {"messageId": msg_id, "value": _hex(value, "MessageFrame.value")}
     name = asn_type.name or "value"
