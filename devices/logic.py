@@ -169,6 +169,8 @@ class _DeviceLogic:
         self.imu_rng = device_rng(scenario.seed, index, "imu")
         self.track = Track(spec, scenario)
         self.policy_rng = device_rng(scenario.seed, index, "policy")
+        self.tx_rng = device_rng(scenario.seed, index, "tx")
+        self.tx_jitter_s = scenario.channel.tx_jitter_ms * 1e-3
         self.temp_id = temp_id_of(spec.id)
         self.msg_cnt = 0
         self.history = PathHistoryBuilder(max_points=15, chord_error_m=1.0, max_distance_m=200.0)
@@ -211,6 +213,10 @@ class _DeviceLogic:
             self._last_reported = (lat_true, lon_true)
         lat, lon = self._last_reported
         return kin, reading, lat, lon, fix
+
+    def _tx_delay_ns(self) -> int:
+        """When this frame reaches the radio after the tick (``channel.tx_jitter_ms``)."""
+        return int(self.tx_rng.uniform(0.0, self.tx_jitter_s) * 1e9) if self.tx_jitter_s > 0 else 0
 
     def _sec_mark(self, now_ns: int) -> float:
         return (now_ns // 1_000_000 % 60_000) / 1000.0
@@ -448,7 +454,7 @@ class VehicleLogic(_DeviceLogic):
             vs = bsm.part_ii[0]
             if isinstance(vs, VehicleSafetyExtensions) and vs.path_history is not None and not vs.path_history.points:
                 bsm = msgspec.structs.replace(bsm, part_ii=(msgspec.structs.replace(vs, path_history=None),))
-            outgoing.append(Outgoing("bsm", self.codec.encode_frame(bsm), decision.tx_dbm))
+            outgoing.append(Outgoing("bsm", self.codec.encode_frame(bsm), decision.tx_dbm, self._tx_delay_ns()))
             self.last_tx_s = t_s
             self.tx_dbm_sum += decision.tx_dbm
             self.tx_count += 1
@@ -602,7 +608,7 @@ class PhoneLogic(_DeviceLogic):
                 cluster_radius_m=(int(min(100, round(decision.cluster_radius_m or 0))) if cluster else None),
             )
             frame = self.codec.encode_frame(psm)
-            outgoing.append(Outgoing("psm", frame, decision.tx_dbm))
+            outgoing.append(Outgoing("psm", frame, decision.tx_dbm, self._tx_delay_ns()))
             airtime = self._airtime_s(len(frame))
             self.last_tx_s = t_s
             self.psm_sent += 1

@@ -42,6 +42,7 @@ class Outgoing:
     msg: str  # "bsm" | "psm"
     frame: bytes
     tx_dbm: float
+    delay_ns: int = 0  # after the tick, when the frame reaches the radio (channel.tx_jitter_ms)
 
 
 @dataclass
@@ -225,7 +226,8 @@ class DeviceRuntime:
             now_ns = clock_now()  # handed to the radio after the step, not before
         for out in res.outgoing:
             self._seq += 1
-            header = encode_tx_header(TxHeader(now_ns, res.e_m, res.n_m, out.tx_dbm, kind, self._seq, self.slot))
+            header = encode_tx_header(TxHeader(now_ns + out.delay_ns, res.e_m, res.n_m, out.tx_dbm, kind, self._seq,
+                                               self.slot))
             key = self._tx_keys.get((res.cell, out.msg))
             if key is None:
                 key = self._tx_keys[(res.cell, out.msg)] = keys.tx_key(res.cell, out.msg, me)

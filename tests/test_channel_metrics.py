@@ -107,11 +107,11 @@ def test_receivers_subset_and_merge_add_up() -> None:
     np.testing.assert_array_equal(left.received, whole.received)
     np.testing.assert_array_equal(left.cause_counts, whole.cause_counts)
     assert left.latency.total == whole.latency.total
-    assert left.frames == 2 * whole.frames  # each shaper saw every frame
+    # each shaper resolved every frame, but counts only those of the senders it owns
+    assert left.frames == whole.frames
     a, b = left.report(), whole.report()
     for key in ("cbp_mean", "cbp_max"):
         assert a.pop(key) == pytest.approx(b.pop(key))
-    a.pop("frames"), b.pop("frames")
     assert a == b
     assert left.device_cbp.keys() == whole.device_cbp.keys()
     for key, value in whole.device_cbp.items():

@@ -111,3 +111,18 @@ def test_a_device_exists_only_between_its_start_and_stop(tmp_path: Path) -> None
     assert report["channel"]["per_within_max_distance"] == {"vehicle": 0.0, "phone": 0.0}
     # the air may still hand it the frames of its last tick's period, which it never reads
     assert 0 <= report["channel"]["delivered"] - (veh["psm_received"] + ped["bsm_received"]) <= 1
+
+
+def test_tx_jitter_delays_each_frame_by_a_seeded_draw() -> None:
+    from devices.logic import make_logic
+
+    scenario = load_scenario("crossing-straight", ["channel.tx_jitter_ms=5"])
+    runs = []
+    for _ in range(2):
+        logic = make_logic(scenario, scenario.devices[1], 1)
+        delays = [out.delay_ns for k in range(30) for out in logic.step(k * 0.1, 10**18 + k * 10**8).outgoing]
+        runs.append(delays)
+    assert len(runs[0]) == 30 and runs[0] == runs[1]  # one per tick, the same from the seed
+    assert all(0 <= d <= 5_000_000 for d in runs[0]) and len(set(runs[0])) == 30
+    plain = make_logic(load_scenario("crossing-straight"), scenario.devices[1], 1)
+    assert {out.delay_ns for k in range(5) for out in plain.step(k * 0.1, 10**18 + k * 10**8).outgoing} == {0}

@@ -56,6 +56,11 @@ class ChannelConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     mpdu_bytes: Annotated[int, Meta(ge=1, le=4096)] | None = None  # fixed MPDU size overriding the computed one
     base_latency_ms: Annotated[float, Meta(ge=0, le=10_000)] = 0.0
     jitter_ms: Annotated[float, Meta(ge=0, le=10_000)] = 0.0
+    # how long after its tick a device's frame reaches its radio: uniform in [0, tx_jitter_ms]
+    # per frame, drawn by the device from the seed (no application hands its frames over on
+    # the dot, and SAE J2945/1 asks for a random jitter); 0: on the tick (see the README on
+    # deterministic runs: hidden senders on the same phase then collide every period)
+    tx_jitter_ms: Annotated[float, Meta(ge=0, le=50)] = 0.0
     quantum_ms: Annotated[float, Meta(ge=0.5, le=100)] = 5.0  # shaper delivery batching quantum
     # how long the shaper keeps a window open for transmissions still on their way to it: a
     # saturated machine delays them, and a frame that misses its window is shifted later
