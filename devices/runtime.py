@@ -196,14 +196,14 @@ class DeviceRuntime:
         cpu0, wall0 = time.process_time(), time.monotonic()
         thread_time = time.thread_time
         while not self.stop_event.is_set():
-            _k, t_s = clock.wait()
+            k, t_s = clock.wait()
             if t_s > self.duration_s:
                 break
             if self.stop_event.is_set():
                 break
             c0 = thread_time()
             self._poll_control()
-            self.tick(t_s)
+            self.tick(t_s, clock.deadline_ns(k))
             self.tick_cpu_s += thread_time() - c0
             self.ticks_run += 1
         self._drain()
@@ -212,18 +212,26 @@ class DeviceRuntime:
 
     def tick(self, t_s: float, now_ns: int | None = None) -> None:
         """One 100 ms step: what arrived, the logic, what it transmits. ``now_ns`` is the
-        wall clock (a benchmark drives a simulated one)."""
+        tick's own time (its deadline on the run's clock; default: the clock now).
+
+        The device senses, decides and hands its frame to the radio at that time (plus its
+        ``channel.tx_jitter_ms`` draw), however long this process took to get there: on a
+        shared machine the host's scheduling would otherwise reach the air. Hundreds of
+        processes on a few cores are woken and preempted together, which bunches their
+        frames in time and empties the air around a vehicle's long tick (``v2p bench
+        mesh`` and the README measure it), and no real radio shares its timing with its
+        neighbours' CPUs. A frame that reaches the shaper after its hold window is still
+        placed later and counted as late."""
+        if now_ns is None:
+            now_ns = self.timebase.now_ns()
         if not self.logic.active(t_s):
             self._absent(now_ns)
             return
         self._drain()
-        clock_now = self.timebase.now_ns
-        res = self.logic.step(t_s, clock_now() if now_ns is None else now_ns)
+        res = self.logic.step(t_s, now_ns)
         self._follow_cell(res.cell)
         me = self.logic.device_id
         kind = self.logic.kind
-        if now_ns is None:
-            now_ns = clock_now()  # handed to the radio after the step, not before
         for out in res.outgoing:
             self._seq += 1
             header = encode_tx_header(TxHeader(now_ns + out.delay_ns, res.e_m, res.n_m, out.tx_dbm, kind, self._seq,
@@ -243,15 +251,14 @@ class DeviceRuntime:
             self.transport.publish(keys.events_key(self.run_id, me), json.dumps(ev).encode())
         self._here = (res.e_m, res.n_m)
 
-    def _absent(self, now_ns: int | None) -> None:
+    def _absent(self, now_ns: int) -> None:
         """Before its ``start_s`` and after its ``stop_s`` a device hears and sends nothing.
         On leaving it tells the shaper, which then delivers nothing more to it and no
         longer counts it as a receiver."""
         if self._rx_sub is not None:
             self._rx_sub.drain()  # what arrives after it left is not heard
         if self._here is not None and self._rx_cell is not None:
-            now = self.timebase.now_ns() if now_ns is None else now_ns
-            p = Presence(now, self._here[0], self._here[1], self.logic.kind, False, self.slot, present=False)
+            p = Presence(now_ns, self._here[0], self._here[1], self.logic.kind, False, self.slot, present=False)
             self.transport.publish(keys.presence_key(self._rx_cell, self.logic.device_id), encode_presence(p))
             self._here = None
 
