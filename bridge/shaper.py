@@ -188,6 +188,8 @@ class Shaper:
     # -- input -------------------------------------------------------------------------------
     def _device(self, device_id: str, kind: str) -> int:
         idx = self.air.ensure_device(device_id, kind)
+        if idx >= len(self._ids):
+            self._roster_dirty = True  # the roster's arrays cover every known device
         while len(self._ids) <= idx:
             self._ids.append("")
             self._kinds.append("")
@@ -227,13 +229,16 @@ class Shaper:
                 except V2PError:
                     self.stats.tx_malformed += 1
                     continue
-                idx = self._device(parts[3], p.kind)
                 self.stats.presence += 1
-                self.air.set_present(idx, p.present)
                 if not p.present:  # it left: no longer a receiver anywhere
-                    if self._cell_of.pop(idx, None) is not None:
-                        self._roster_dirty = True
+                    known = self.air.index_of(parts[3])
+                    if known is not None:  # (one this shaper never heard of has nothing to undo)
+                        self.air.set_present(known, False)
+                        if self._cell_of.pop(known, None) is not None:
+                            self._roster_dirty = True
                     continue
+                idx = self._device(parts[3], p.kind)
+                self.air.set_present(idx, True)
                 self.air.set_position(idx, p.e_m, p.n_m)
                 self._set_cell(idx, parts[2], p.slot)
                 continue

@@ -51,11 +51,12 @@ def run(scenario: Any, seconds: float, profile: str | None = None, progress: boo
         if prof is not None:
             prof.enable()
         a = perf()
-        rt.tick(t_s, t_ns)
+        ran = rt.tick(t_s, t_ns)
         dt = perf() - a
         if prof is not None:
             prof.disable()
-        cost[rt.logic.kind].append(dt)
+        if ran:  # a device before its start_s or after its stop_s costs nothing to speak of
+            cost[rt.logic.kind].append(dt)
 
     def show(t_s: float) -> None:
         print(f"  simulated {t_s:5.1f} / {seconds:g} s", file=sys.stderr, flush=True)
@@ -101,7 +102,7 @@ def main(argv: Sequence[str]) -> int:
             print(f"v2p bench device: error: {opt} {path}: no such directory {Path(path).parent}", file=sys.stderr)
             return 2
     try:
-        scenario = load_scenario(a.scenario, a.set)
+        scenario = load_scenario(a.scenario, [*a.set, f"duration_s={a.seconds}"])  # devices exist that long
     except V2PError as exc:
         print(f"v2p bench device: error: {exc}", file=sys.stderr)
         return 1

@@ -8,18 +8,26 @@ shaper gets a compact region.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from v2p_mesh import geohash
 from v2p_mesh.errors import ConfigError
 
 
-def visited_cells(scenario: Any, precision: int | None = None, step_s: float = 1.0) -> list[str]:
-    """The cells (of the scenario's ``channel.cell_precision`` unless given) its devices visit."""
+def visited_cells(scenario: Any, precision: int | None = None, step_s: float | None = None) -> list[str]:
+    """The cells (of the scenario's ``channel.cell_precision`` unless given) its devices
+    visit, sampled often enough (by default) that the fastest device cannot cross a cell
+    between two samples."""
     from v2p_mesh.geodesy import LocalFrame
 
     if precision is None:
         precision = scenario.channel.cell_precision
+    if step_s is None:
+        dlat, dlon = geohash.cell_size_deg(precision)
+        smallest_m = min(dlat * 111_000.0, dlon * 111_000.0 * math.cos(math.radians(scenario.origin.lat_deg)))
+        fastest = max(_top_speed(d) for d in scenario.devices) or 1.0
+        step_s = min(1.0, max(0.1, smallest_m / fastest / 2))
     from v2p_mesh.mobility import state_at
 
     o = scenario.origin
@@ -53,3 +61,17 @@ def split_cells(scenario: Any, n_shapers: int, precision: int | None = None) -> 
     for i in range(n_shapers):
         out.append(cells[round(i * per): round((i + 1) * per)])
     return out
+
+
+def _top_speed(spec: Any) -> float:
+    """A device's highest speed in its motion description (m/s; 0 when it has none)."""
+    m = spec.motion
+    if m is None:
+        return 0.0
+    speeds = [getattr(m, "speed_mps", 0.0) or 0.0, getattr(m, "target_speed_mps", 0.0) or 0.0]
+    points = getattr(m, "points", None)
+    if points:  # waypoints: the fastest leg
+        for (t0, e0, n0), (t1, e1, n1) in zip(points, points[1:], strict=False):
+            if t1 > t0:
+                speeds.append(math.hypot(e1 - e0, n1 - n0) / (t1 - t0))
+    return float(max(speeds))

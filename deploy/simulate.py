@@ -30,27 +30,34 @@ from v2p_mesh.transport import Sample
 START_NS = 1_800_000_000_000_000_000
 TICK_NS = 100_000_000
 RUN_ID = "sim"
+SHAPER_TAIL_S = 0.3  # what v2p run waits after the last tick before it stops the shaper
 
 
 class _Queue:
-    def __init__(self) -> None:
+    def __init__(self, bus: SimBus, key_expr: str) -> None:
         self.items: list[Sample] = []
+        self._bus = bus
+        self._key_expr = key_expr
 
     def drain(self, limit: int = 1_000_000) -> list[Sample]:
-        out, self.items = self.items, []
+        out, self.items = self.items[:limit], self.items[limit:]
         return out
 
     def recv(self, timeout_s: float) -> Sample | None:
-        return self.items.pop(0) if self.items else None
+        got = self.drain(1)
+        return got[0] if got else None
 
     def close(self) -> None:
         self.items = []
+        self._bus._remove(self, self._key_expr)
 
 
 class SimBus:
     """A ``Transport`` in memory: exact-key subscriptions and ``prefix/**`` ones, each
     sample stamped with the bus's clock. Routing costs next to nothing, so a benchmark's
-    timings are the devices' own."""
+    timings are the devices' own (``v2p_mesh.transport.MemoryTransport`` matches every key
+    expression against every sample and stamps the wall clock: with 400 subscribers its
+    routing would cost more than the devices)."""
 
     def __init__(self) -> None:
         self.exact: dict[str, list[_Queue]] = defaultdict(list)
@@ -69,18 +76,26 @@ class SimBus:
 
     def subscribe(self, key_expr: str, capacity: int = 10_000, timestamped: bool = False,
                   now_ns: Any = None) -> _Queue:
-        q = _Queue()
+        q = _Queue(self, key_expr)
         if key_expr.endswith("/**"):
             self.prefix.append((key_expr[:-2], q))
         else:
             self.exact[key_expr].append(q)
         return q
 
+    def _remove(self, q: _Queue, key_expr: str) -> None:
+        if key_expr.endswith("/**"):
+            self.prefix = [(p, other) for p, other in self.prefix if other is not q]
+        elif q in self.exact.get(key_expr, ()):
+            self.exact[key_expr].remove(q)
+            if not self.exact[key_expr]:
+                del self.exact[key_expr]
+
     def close(self) -> None:
         pass
 
 
-TickFn = Callable[[Any, float, int], None]
+TickFn = Callable[[Any, float, int], object]
 
 
 class Simulation:
@@ -123,13 +138,16 @@ class Simulation:
             heapq.heappush(events, (START_NS + phase, i + 1, i))
         heapq.heappush(events, (START_NS + quantum_ns, 0, -1))
         end_ns = START_NS + int(seconds * 1e9)
+        # as on the mesh, the shaper runs on after the last tick until the spawner's stop,
+        # settling the frames still in their hold window and on the air
+        shaper_end_ns = end_ns + int(SHAPER_TAIL_S * 1e9)
         perf = time.perf_counter
         next_print = perf() + 5.0
         bus, shaper = self.bus, self.shaper
         while events:
             t_ns, order, who = heapq.heappop(events)
-            if t_ns > end_ns:
-                break
+            if t_ns > (shaper_end_ns if who < 0 else end_ns):
+                continue  # this one is done; the others may still have events
             bus.now_ns = t_ns
             if who < 0:
                 a = perf()

@@ -25,6 +25,7 @@ from typing import Any
 import msgspec
 
 from deploy.services import Service, start_router
+from deploy.simulate import SHAPER_TAIL_S
 from devices.clock import Timebase, parse_dilation
 from v2p_mesh.argtypes import positive_float
 from v2p_mesh.errors import ConfigError, TransportError
@@ -149,6 +150,8 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
             if given:
                 raise ConfigError(f"--deterministic runs without a mesh or a wall clock: drop {what}")
     scenario = load_scenario(args.scenario, overrides)
+    if deterministic and scenario.time_dilation != 1.0:  # the scenario's own: a simulated clock has no wall to slow
+        scenario = msgspec.structs.replace(scenario, time_dilation=1.0)
     if getattr(args, "time_dilation", None) is not None:
         d = parse_dilation(args.time_dilation, len(scenario.devices), len(os.sched_getaffinity(0)))
         scenario = msgspec.structs.replace(scenario, time_dilation=d)
@@ -242,7 +245,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
         end_ns = start_ns + int(scenario.duration_s * 1e9)
         pss_at = start_ns + int(min(scenario.duration_s / 2, 5.0) * 1e9)
         n_warn = 0
-        while tb.now_ns() < end_ns + 300_000_000:
+        while tb.now_ns() < end_ns + int(SHAPER_TAIL_S * 1e9):
             for s in events_sub.drain():
                 try:
                     ev = json.loads(s.payload)
@@ -326,8 +329,6 @@ def run_deterministic(scenario: Any, out: Path, asn_files: tuple[str, ...], args
         codec = J2735Codec(list(asn_files))
     progress = Progress(args.quiet)
     t_wall0 = time.time()
-    if scenario.time_dilation != 1.0:  # the scenario's own: a simulated clock has no wall to slow
-        scenario = msgspec.structs.replace(scenario, time_dilation=1.0)
     progress.line(f"v2p run {scenario.name} --deterministic: {len(scenario.devices)} devices, "
                   f"{scenario.duration_s:g} s on a simulated clock in one process, channel "
                   f"{scenario.channel.model}/{scenario.channel.fading}, out {out}")

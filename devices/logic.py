@@ -196,8 +196,7 @@ class _DeviceLogic:
 
     def active(self, t_s: float) -> bool:
         """Whether the device exists at ``t_s`` (its ``start_s`` / ``stop_s``)."""
-        spec = self.spec
-        return bool(spec.start_s <= t_s and (spec.stop_s is None or t_s <= spec.stop_s))
+        return bool(self.spec.exists_at(t_s))
 
     # -- own state -----------------------------------------------------------------------------
     def _sense(self, t_s: float) -> tuple[Kinematics, Any, float, float, bool]:

@@ -203,14 +203,14 @@ class DeviceRuntime:
                 break
             c0 = thread_time()
             self._poll_control()
-            self.tick(t_s, clock.deadline_ns(k))
-            self.tick_cpu_s += thread_time() - c0
-            self.ticks_run += 1
+            if self.tick(t_s, clock.deadline_ns(k)):  # (not a tick before start_s or after stop_s)
+                self.tick_cpu_s += thread_time() - c0
+                self.ticks_run += 1
         self._drain()
         # every thread of the process (zenoh's included), per second of the run
         self.cpu_share = (time.process_time() - cpu0) / max(time.monotonic() - wall0, 1e-9)
 
-    def tick(self, t_s: float, now_ns: int | None = None) -> None:
+    def tick(self, t_s: float, now_ns: int | None = None) -> bool:
         """One 100 ms step: what arrived, the logic, what it transmits. ``now_ns`` is the
         tick's own time (its deadline on the run's clock; default: the clock now).
 
@@ -221,12 +221,12 @@ class DeviceRuntime:
         frames in time and empties the air around a vehicle's long tick (``v2p bench
         mesh`` and the README measure it), and no real radio shares its timing with its
         neighbours' CPUs. A frame that reaches the shaper after its hold window is still
-        placed later and counted as late."""
+        placed later and counted as late. Returns whether the device exists at ``t_s``."""
         if now_ns is None:
             now_ns = self.timebase.now_ns()
         if not self.logic.active(t_s):
             self._absent(now_ns)
-            return
+            return False
         self._drain()
         res = self.logic.step(t_s, now_ns)
         self._follow_cell(res.cell)
@@ -250,6 +250,7 @@ class DeviceRuntime:
         for ev in res.events:
             self.transport.publish(keys.events_key(self.run_id, me), json.dumps(ev).encode())
         self._here = (res.e_m, res.n_m)
+        return True
 
     def _absent(self, now_ns: int) -> None:
         """Before its ``start_s`` and after its ``stop_s`` a device hears and sends nothing.

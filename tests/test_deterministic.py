@@ -3,6 +3,7 @@ clock (``deploy.simulate``). The same code as a mesh run, and the same results e
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import subprocess
@@ -42,20 +43,28 @@ def test_a_deterministic_run_is_the_same_every_time(tmp_path: Path) -> None:
     # whatever the interpreter's string hashing
     runs = []
     for i, seed in enumerate(("1", "4242")):
-        res = _run(tmp_path / f"r{i}", "crossing-straight", ["channel.model=log-distance", "duration_s=12"], seed)
+        res = _run(tmp_path / f"r{i}", "crossing-straight",
+                   ["channel.model=log-distance", "duration_s=12", "congestion.phone_policy=j2945",
+                    "channel.schedule=tick", "channel.quantum_ms=20",
+                    'groups=[{kind="pedestrian", id_prefix="walker", count=12, placement="box-random", box_m=[-60, 60, -12, 12], '
+                    'motion="along", speed_mps=[1.0, 1.6]}]'], seed)
         assert res.returncode == 0, res.stderr
         runs.append(tmp_path / f"r{i}")
     a, b = (json.loads((r / "report.json").read_text()) for r in runs)
     assert a["mode"] == "deterministic"
     assert a["tick_miss_ratio"] == 0.0
-    assert a["messages_sent"] == 2 * 10 * 12
-    assert 0 < a["messages_received"] < a["messages_sent"]  # the channel lost some
+    assert a["devices"] == 14
+    assert 0 < a["messages_received"]
     assert a["warnings"], "the crossing warns"
     assert _without_timing(a) == _without_timing(b)
-    for name in ("events.jsonl", "per_vs_distance.csv", "cbp_vs_time.csv", "devices/ped1.json"):
-        fa, fb = (json.loads(p) if p.endswith(".json") else p
-                  for p in ((runs[0] / name).read_text(), (runs[1] / name).read_text()))
-        assert _without_timing(fa) == _without_timing(fb), name
+    names = sorted(str(p.relative_to(runs[0])) for p in runs[0].rglob("*") if p.suffix in (".json", ".jsonl", ".csv")
+                   and p.name != "report.json")
+    assert "devices/ped1.json" in names and "cbp_per_device.csv" in names and len(names) > 14
+    for name in names:
+        fa, fb = ((runs[k] / name).read_text() for k in (0, 1))
+        if name.endswith(".json"):
+            fa, fb = _without_timing(json.loads(fa)), _without_timing(json.loads(fb))
+        assert fa == fb, name
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
@@ -109,6 +118,12 @@ def test_a_device_exists_only_between_its_start_and_stop(tmp_path: Path) -> None
     assert veh["sent"] == 120 and veh["psm_received"] == ped["sent"]
     assert 29 <= ped["bsm_received"] <= 31  # only while it exists
     assert report["channel"]["per_within_max_distance"] == {"vehicle": 0.0, "phone": 0.0}
+    # attempts: the vehicle's BSMs towards the phone only while it exists, and the reverse
+    attempts: dict[str, int] = {}
+    for row in csv.DictReader((out / "per_vs_distance.csv").open()):
+        attempts[row["tx_kind"]] = attempts.get(row["tx_kind"], 0) + int(row["attempts"])
+    assert attempts["phone"] == ped["sent"]
+    assert 0 <= attempts["vehicle"] - ped["bsm_received"] <= 1  # (that last period's frame)
     # the air may still hand it the frames of its last tick's period, which it never reads
     assert 0 <= report["channel"]["delivered"] - (veh["psm_received"] + ped["bsm_received"]) <= 1
 

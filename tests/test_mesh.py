@@ -234,11 +234,19 @@ def test_a_run_whose_device_dies_reports_it_and_exits_non_zero(tmp_path: Path) -
                     continue
             return found
 
+        import threading
+
+        assert proc.stderr is not None
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)  # type: ignore[arg-type]
+        reader.start()
         victims = wait_for(lambda: (lambda d: d if len(d) == 2 else None)(devices()), 60, "two device processes")
-        wait_for(lambda: (out / "scenario.json").exists(), 30, "the run to start")
-        time.sleep(3.0)  # into the run
+        wait_for(lambda: any("devices up in" in ln for ln in lines), 60, "the run to start")
+        time.sleep(2.0)  # into the run (it starts 1 s after every device is up)
         victims[0].kill()
-        stdout, stderr = proc.communicate(timeout=120)
+        stdout, _ = proc.communicate(timeout=120)
+        reader.join(10)
+        stderr = "".join(lines)
     finally:
         if proc.poll() is None:
             proc.kill()

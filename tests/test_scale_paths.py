@@ -340,11 +340,14 @@ def test_the_raw_floor_sends_receives_and_counts_its_ticks(tmp_path) -> None:
     take their batches through a real router, and say what it cost them."""
     from deploy.bench_mesh import raw_baseline
 
-    r = raw_baseline(4, 1.5, tmp_path, delivery_bytes=2000, receivers_per_delivery=2, start_in_s=3.0)
+    # the quantum schedule (one slot): two keys, each shared by two processes, a batch on
+    # each every 20 ms
+    r = raw_baseline(4, 1.5, tmp_path, delivery_bytes=2000, receivers_per_delivery=2, start_in_s=3.0,
+                     quantum_ms=20.0, slots=1)
     assert r["reported"] == 4
     assert 0.8 * 4 * 10 <= r["msgs_per_s"] <= 4 * 10 * 1.1
-    # one key per slot, a batch every 20 ms: each process hears its slot's 10 batches a second
-    assert r["deliveries_per_s"] == pytest.approx(50, rel=0.1)
-    assert r["rx_mb_per_s"] == pytest.approx(4 * 10 * 2000 / 1e6, rel=0.25)
+    assert r["deliveries_per_s"] == pytest.approx(2 * 50, rel=0.1)
+    # what the processes counted themselves: each got its key's 50 batches a second
+    assert r["rx_mb_per_s"] == pytest.approx(4 * 50 * 2000 / 1e6, rel=0.25)
     assert r["tick_miss_ratio"] is not None and r["tick_miss_ratio"] < 0.05
     assert r["cpu_cores"]["devices"] > 0 and r["cpu_ms_per_tick"] > 0

@@ -68,9 +68,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except V2PError as exc:
         print(f"v2p {name}: error: {exc}", file=sys.stderr)
         return 1
-    except OSError as exc:  # a path given on the command line: missing, a file for a directory, ...
-        where = f": {exc.filename}" if exc.filename else ""
-        print(f"v2p {name}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+    except BrokenPipeError:  # the reader went away (e.g. piped into head): nothing to say
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return 0
+    except OSError as exc:
+        if exc.filename is None:
+            raise  # not a path the user gave: a bug, with its traceback
+        # a path given on the command line: missing, a file for a directory, no permission
+        print(f"v2p {name}: error: {exc.strerror or exc}: {exc.filename}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"v2p {name}: interrupted", file=sys.stderr)

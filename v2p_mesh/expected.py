@@ -49,7 +49,7 @@ def noiseless_warnings(scenario: Any, tick_s: float = 0.1, max_devices: int = 50
     n = int(round(scenario.duration_s / tick_s))
     for k in range(n + 1):
         t = k * tick_s
-        obs = {s.id: true_observation(scenario, s, t) for s in specs if _active(s, t)}
+        obs = {s.id: true_observation(scenario, s, t) for s in specs if s.exists_at(t)}
         for own_spec, app, targets in apps:
             if own_spec.id not in obs:
                 continue
@@ -62,6 +62,3 @@ def noiseless_warnings(scenario: Any, tick_s: float = 0.1, max_devices: int = 50
     out.sort(key=lambda e: (e["t_s"], e["device"], e["target"]))
     return out
 
-
-def _active(spec: Any, t: float) -> bool:
-    return spec.start_s <= t and (spec.stop_s is None or t <= spec.stop_s)

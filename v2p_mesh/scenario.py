@@ -253,6 +253,10 @@ class DeviceSpec(_Spec, frozen=True, kw_only=True):
     start_s: NonNeg = 0.0
     stop_s: NonNeg | None = None
 
+    def exists_at(self, t_s: float) -> bool:
+        """Whether the device exists at ``t_s`` (from ``start_s`` to ``stop_s``, both in)."""
+        return self.start_s <= t_s and (self.stop_s is None or t_s <= self.stop_s)
+
 
 class GroupSpec(_Spec, frozen=True, kw_only=True):
     """Many similar devices placed at random (deterministically from the seed).
