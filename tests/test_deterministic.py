@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from tests.mesh_helpers import REPO
-from tests.test_scenarios_e2e import ORDER, SCENARIOS
+from tests.test_scenarios_e2e import SCENARIOS, check_against_reference
 from v2p_mesh.scenario import load_scenario
 
 # wall-clock measurements: the only fields that may differ between two deterministic runs
@@ -76,20 +76,7 @@ def test_deterministic_scenarios_warn_like_the_noiseless_reference(tmp_path: Pat
     assert res.returncode == 0, res.stderr
     report = json.loads((tmp_path / name / "report.json").read_text())
     assert report["messages_sent"] == 10 * scenario.duration_s * len(scenario.devices)
-    ref = report["safety"]["reference"]
-    assert ref["expected"] > 0
-    assert ref["missed"] == [], ref["missed"]
-    model_latency_s = (report["channel"]["latency_ms"]["p99"] or 0.0) / 1000
-    for onset in ref["onsets"]:
-        assert -0.1 - 1e-6 <= onset["delay_s"] <= 0.1 + model_latency_s + 0.05, onset
-    warnings = report["warnings"]
-    assert {w["side"] for w in warnings} == {"vehicle", "phone"}
-    firsts: dict[tuple[str, str, str], dict[str, float]] = {}
-    for w in warnings:
-        firsts.setdefault((w["side"], w["device"], w["target"]), {}).setdefault(w["kind"], w["t_s"])
-    for kinds in firsts.values():
-        times = [kinds[k] for k in sorted(kinds, key=ORDER.__getitem__)]
-        assert times == sorted(times)
+    check_against_reference(report)
 
 
 @pytest.mark.parametrize(("extra", "named"), [(("--router", "tcp/127.0.0.1:1"), "--router"),

@@ -19,6 +19,27 @@ SCENARIOS = ["crossing-straight", "crossing-right-turn", "crossing-left-turn", "
 ORDER = {"advisory": 0, "imminent": 1, "aeb": 2}
 
 
+def check_against_reference(report: dict) -> None:
+    """A noiseless run warns as the noiseless reference does: every expected onset, each
+    within a tick (device phases) plus the modelled latency, on both sides, and the first
+    onsets of each (side, device, target) escalate in order."""
+    ref = report["safety"]["reference"]
+    assert ref["expected"] > 0
+    assert ref["missed"] == [], ref["missed"]
+    assert ref["matched"] == ref["expected"]
+    model_latency_s = (report["channel"]["latency_ms"]["p99"] or 0.0) / 1000
+    for onset in ref["onsets"]:
+        assert -0.1 - 1e-6 <= onset["delay_s"] <= 0.1 + model_latency_s + 0.05, onset
+    warnings = report["warnings"]
+    assert {w["side"] for w in warnings} == {"vehicle", "phone"}
+    firsts: dict[tuple[str, str, str], dict[str, float]] = {}
+    for w in warnings:
+        firsts.setdefault((w["side"], w["device"], w["target"]), {}).setdefault(w["kind"], w["t_s"])
+    for kinds in firsts.values():
+        times = [kinds[k] for k in sorted(kinds, key=ORDER.__getitem__)]
+        assert times == sorted(times)
+
+
 def _run(tmp: Path, name: str, overrides: list[str]) -> dict:
     out = tmp / name
     args = [sys.executable, "-m", "v2p_mesh.cli", "run", name, "--out", str(out), "--quiet"]
@@ -41,28 +62,12 @@ def test_scenario_warns_like_the_noiseless_reference(tmp_path: Path, name: str, 
     assert report["wall_s"] >= dilation * scenario.duration_s
     assert report["tick_miss_ratio"] < 0.01
     assert report["messages_sent"] >= 0.99 * 10 * scenario.duration_s * len(scenario.devices)
+    check_against_reference(report)
     warnings = report["warnings"]
-    ref = report["safety"]["reference"]
-    assert ref["expected"] > 0
-    assert ref["missed"] == [], ref["missed"]
-    assert ref["matched"] == ref["expected"]
-    model_latency_s = (report["channel"]["latency_ms"]["p99"] or 0.0) / 1000
-    for onset in ref["onsets"]:
-        # device ticks carry a per-device phase within the 100 ms period: one tick either way
-        assert -0.1 - 1e-6 <= onset["delay_s"] <= 0.1 + model_latency_s + 0.05, onset
-    sides = {w["side"] for w in warnings}
-    assert sides == {"vehicle", "phone"}
     # imminent on both sides, and the phone alerts its pedestrian only for imminent
     assert any(w["kind"] == "imminent" and w["side"] == "phone" for w in warnings)
     assert any(w["kind"] == "imminent" and w["side"] == "vehicle" for w in warnings)
     assert all(w["alerted"] == (w["kind"] == "imminent") for w in warnings if w["side"] == "phone")
-    # first onsets escalate in order: advisory <= imminent <= aeb per (side, device, target)
-    firsts: dict[tuple[str, str, str], dict[str, float]] = {}
-    for w in warnings:
-        firsts.setdefault((w["side"], w["device"], w["target"]), {}).setdefault(w["kind"], w["t_s"])
-    for kinds in firsts.values():
-        times = [kinds[k] for k in sorted(kinds, key=ORDER.__getitem__)]
-        assert times == sorted(times)
     assert report["safety"]["plots"], "the Fig. 6-8 plots are written"
     for p in report["safety"]["plots"]:
         assert (tmp_path / name / p).stat().st_size > 1000
