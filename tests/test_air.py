@@ -291,9 +291,17 @@ def test_queue_limit_drops_frames_beyond_it() -> None:
     txs = [tx(air, idx, "va", 0.0, ref=k) for k in range(QUEUE_LIMIT + 4)]
     res = air.resolve(txs, 0.1)
     assert res.queue_dropped_ref == list(range(QUEUE_LIMIT, QUEUE_LIMIT + 4))
+    assert res.queue_dropped_sender == [idx["va"]] * 4
     assert list(res.frame_ref) == list(range(QUEUE_LIMIT))  # sent in order, back to back
     np.testing.assert_allclose(np.diff(res.frame_t_start_s), AIR_223 + AIFS)
     assert air.queue_drops == 4
+    # several shapers: the drops are counted by the one that owns the sender only
+    from v2p_mesh.channel_metrics import ChannelMetrics
+
+    owner, other = ChannelMetrics(DISC), ChannelMetrics(DISC)
+    owner.add(res, air.device_kinds, air.device_ids, receivers=[idx["va"]])
+    other.add(res, air.device_kinds, air.device_ids, receivers=[idx["pb"]])
+    assert (owner.queue_drops, other.queue_drops) == (4, 0)
 
 
 def test_unpositioned_and_late_registered_devices_are_out_of_range() -> None:

@@ -105,3 +105,21 @@ def test_bench_runs_and_reports_every_case(capsys):
         )
     assert codec_bench.main(["--number", "2", "--repeat", "1"]) == 0
     assert "bsm-partII" in capsys.readouterr().out
+
+
+def test_encode_names_a_value_of_the_wrong_json_type():
+    """JSON true is no INTEGER, a number no enumerated name: each line names the field
+    instead of encoding something else (asn1tools itself takes true as 1)."""
+    _kind, frame, _src = next(row for row in load_samples() if row[0] == "BSM")
+    _failed, (obj,) = _decode([frame.hex()])
+    bad = []
+    for field, value in (("lat", True), ("speed", "fast"), ("transmission", 3)):
+        o = json.loads(json.dumps(obj))
+        o["value"]["coreData"][field] = value
+        bad.append(o)
+    failed, out, err = _encode(bad)
+    assert failed == 3 and out == []
+    assert "coreData.lat: expected an integer, got true" in err
+    assert 'coreData.speed: expected an integer, got "fast"' in err
+    assert "coreData.transmission: expected an enumerated name (a string), got 3" in err
+    assert _encode([obj])[1] == [frame.hex()]  # the untouched line still encodes byte-exact

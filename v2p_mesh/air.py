@@ -133,6 +133,7 @@ class Resolution:
     cbp_interval_start_s: np.ndarray
     cbp: np.ndarray
     queue_dropped_ref: list[Any] = field(default_factory=list)
+    queue_dropped_sender: list[int] = field(default_factory=list)  # the sender of each
 
     @property
     def delivery_ref(self) -> np.ndarray:
@@ -541,7 +542,7 @@ class Air:
         sender = int(self._f_sender[r])
         queue = self._queues.setdefault(sender, deque())
         if len(queue) >= QUEUE_LIMIT:
-            self._dropped.append(self._f_ref[r])
+            self._dropped.append((self._f_ref[r], sender))
             self._f_committed[r] = True  # never on the air: settled with no pairs
             self._f_resolved[r] = True
             self._f_start[r] = self._f_end[r] = -math.inf
@@ -678,7 +679,8 @@ class Air:
             cause_counts=counts.astype(np.int64),
             cbp_interval_start_s=cbp_t,
             cbp=cbp,
-            queue_dropped_ref=dropped,
+            queue_dropped_ref=[ref for ref, _sender in dropped],
+            queue_dropped_sender=[sender for _ref, sender in dropped],
         )
 
     def _cbp(self, until_s: float) -> tuple[np.ndarray, np.ndarray]:

@@ -93,7 +93,8 @@ class ChannelMetrics:
         # a frame is counted by the shaper that owns its sender (several shapers resolve the
         # frames near their cells' edges)
         self.frames += int(res.frame_ref.size if receivers is None else own[res.frame_sender].sum())
-        self.queue_drops += len(res.queue_dropped_ref)
+        self.queue_drops += (len(res.queue_dropped_ref) if receivers is None
+                             else int(own[np.asarray(res.queue_dropped_sender, dtype=np.int64)].sum()))
         nf = res.frame_ref.size
         if nf == 0 and not res.cbp.size:
             return

@@ -14,6 +14,7 @@ bytes only where the schema says OCTET STRING).
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from asn1tools.codecs import per, uper
@@ -89,6 +90,12 @@ def from_json(asn_type: Any, value: Any, path: str) -> Any:
         return (_hex(value["hex"], path), value["bits"])
     if isinstance(asn_type, (per.OctetString, uper.OpenType, per.OpenType)):
         return _hex(value, path)
+    if isinstance(asn_type, (per.Integer, uper.Integer)) and (isinstance(value, bool) or not isinstance(value, int)):
+        raise CodecError(f"{path}: expected an integer, got {json.dumps(value)}")
+    if isinstance(asn_type, per.Boolean) and not isinstance(value, bool):
+        raise CodecError(f"{path}: expected true or false, got {json.dumps(value)}")
+    if isinstance(asn_type, per.Enumerated) and not isinstance(value, str):
+        raise CodecError(f"{path}: expected an enumerated name (a string), got {json.dumps(value)}")
     return value
 
 
