@@ -124,13 +124,29 @@ def _create_time(pid: int) -> float | None:
         return None
 
 
+def _start_ticks(pid: int) -> int | None:
+    """When the process started, in clock ticks since boot (``/proc/PID/stat`` field 22).
+    Exact, unlike a wall-clock create time: that is derived from the boot time, which moves
+    when the system clock is adjusted (seen on a VM: a live shaper taken for a reused PID)."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rfind(")") + 2:].split()  # after "pid (comm) "
+    return int(fields[19]) if len(fields) > 19 else None
+
+
 def is_ours(svc: dict[str, Any]) -> bool:
     """The recorded process still exists and is the one we started (not a reused PID)."""
     import psutil
 
-    ct = _create_time(int(svc["pid"]))
-    if ct is None or abs(ct - float(svc["create_time"])) > 0.05:
-        return False
+    if svc.get("start_ticks") is not None:
+        if _start_ticks(int(svc["pid"])) != int(svc["start_ticks"]):
+            return False
+    else:  # a state file from before start_ticks was recorded
+        ct = _create_time(int(svc["pid"]))
+        if ct is None or abs(ct - float(svc["create_time"])) > 0.05:
+            return False
     try:
         return psutil.Process(int(svc["pid"])).status() != psutil.STATUS_ZOMBIE
     except psutil.Error:
@@ -249,6 +265,7 @@ def up(topology: str | os.PathLike[str], state_path: Path = DEFAULT_STATE, scena
         proc = _spawn(argv, log_path, host)
         state["services"].append({"name": name, "role": role, "host": host.name, "launcher": type(host).__name__,
                                   "pid": proc.pid, "pgid": proc.pid, "create_time": _create_time(proc.pid) or 0.0,
+                                  "start_ticks": _start_ticks(proc.pid),
                                   "log": str(log_path), "cmd": argv, "endpoints": endpoints, **extra})
         write_state(state_path, state)
         return proc, log_path

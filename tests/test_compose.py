@@ -90,6 +90,13 @@ def test_down_never_stops_a_process_it_did_not_start(tmp_path: Path) -> None:
         assert proc.poll() is None
         svc["create_time"] -= 100.0
         assert compose.is_ours(svc)
+        # the exact start (clock ticks since boot) decides when recorded, not the wall clock
+        ticks = compose._start_ticks(proc.pid)
+        assert ticks is not None
+        svc["start_ticks"] = ticks + 1
+        assert not compose.is_ours(svc)
+        svc["start_ticks"], svc["create_time"] = ticks, svc["create_time"] + 100.0
+        assert compose.is_ours(svc)
         compose.stop_service(svc, 5.0)
         assert proc.wait(5) is not None
     finally:
