@@ -157,7 +157,7 @@ def _json_safe(x: Any) -> Any:
 
 
 def congestion(args: argparse.Namespace) -> int:
-    from deploy.spawner import parse_args, run_scenario
+    from deploy.spawner import check_deterministic, parse_args, run_scenario
     from v2p_mesh import evaluation as ev
     from v2p_mesh.scenario import load_scenario
 
@@ -174,9 +174,7 @@ def congestion(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, ev.policy_overrides(policies[0]) + common)
     mode = "deterministic" if args.deterministic else "mesh"
     if args.deterministic:
-        if args.time_dilation is not None or args.shapers != 1:
-            what = "--time-dilation" if args.time_dilation is not None else "--shapers"
-            raise ConfigError(f"--deterministic runs without a mesh or a wall clock: drop {what}")
+        check_deterministic((), args.shapers, args.time_dilation)  # before any run, not in each
         chosen = "1"  # a simulated clock has no wall to slow down
     else:
         chosen = args.time_dilation

@@ -145,10 +145,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
     check_endpoints(args.router, "--router")
     deterministic = getattr(args, "deterministic", False)
     if deterministic:
-        for given, what in ((args.router, "--router"), (args.shapers != 1, "--shapers"),
-                            (getattr(args, "time_dilation", None) is not None, "--time-dilation")):
-            if given:
-                raise ConfigError(f"--deterministic runs without a mesh or a wall clock: drop {what}")
+        check_deterministic(args.router, args.shapers, getattr(args, "time_dilation", None))
     scenario = load_scenario(args.scenario, overrides)
     if deterministic and scenario.time_dilation != 1.0:  # the scenario's own: a simulated clock has no wall to slow
         scenario = msgspec.structs.replace(scenario, time_dilation=1.0)
@@ -156,10 +153,11 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
         d = parse_dilation(args.time_dilation, len(scenario.devices), len(os.sched_getaffinity(0)))
         scenario = msgspec.structs.replace(scenario, time_dilation=d)
     asn_files = tuple(str(Path(f).resolve()) for f in args.asn)
+    codec = None
     if asn_files:
         from v2p_mesh.j2735 import J2735Codec
 
-        J2735Codec(list(asn_files))  # fail here, once, with the codec's one-line error
+        codec = J2735Codec(list(asn_files))  # fail here, once, with the codec's one-line error
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{stamp}"
     if out.exists() and not out.is_dir():
@@ -170,7 +168,7 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
     resolved = out / "scenario.json"
     write_resolved(scenario, resolved)
     if deterministic:
-        return run_deterministic(scenario, out, asn_files, args)
+        return run_deterministic(scenario, out, codec, args)
     run_id = uuid.uuid4().hex[:12]
     progress = Progress(args.quiet)
     services: list[Service] = []
@@ -317,16 +315,20 @@ def run_scenario(args: argparse.Namespace) -> dict[str, Any]:
     return report
 
 
-def run_deterministic(scenario: Any, out: Path, asn_files: tuple[str, ...], args: argparse.Namespace) -> dict[str, Any]:
-    """``run_scenario`` in one process on a simulated clock (``deploy.simulate``)."""
+def check_deterministic(router: Sequence[str], shapers: int, time_dilation: str | None) -> None:
+    """``--deterministic`` has no mesh and no wall clock: refuse what needs one."""
+    for given, what in ((router, "--router"), (shapers != 1, "--shapers"),
+                        (time_dilation is not None, "--time-dilation")):
+        if given:
+            raise ConfigError(f"--deterministic runs without a mesh or a wall clock: drop {what}")
+
+
+def run_deterministic(scenario: Any, out: Path, codec: Any, args: argparse.Namespace) -> dict[str, Any]:
+    """``run_scenario`` in one process on a simulated clock (``deploy.simulate``); ``codec``:
+    the user's own J2735 codec, or None for the built-in one."""
     from deploy.report import build_report, write_report
     from deploy.simulate import Simulation
 
-    codec = None
-    if asn_files:
-        from v2p_mesh.j2735 import J2735Codec
-
-        codec = J2735Codec(list(asn_files))
     progress = Progress(args.quiet)
     t_wall0 = time.time()
     progress.line(f"v2p run {scenario.name} --deterministic: {len(scenario.devices)} devices, "

@@ -60,9 +60,10 @@ def _lookup_compiled(modules: Mapping[str, Mapping[str, Any]], type_name: str) -
     return modules[found[0]][type_name]
 
 
-def _lookup(modules: Mapping[str, Mapping[str, Any]], type_name: str) -> Any:
-    """The codec-level type, which encodes into and decodes from a shared bit stream."""
-    asn_type = _lookup_compiled(modules, type_name)._type
+def _codec_type(compiled: Any) -> Any:
+    """A CompiledType's codec-level type, which encodes into and decodes from a shared bit
+    stream."""
+    asn_type = compiled._type
     while isinstance(asn_type, uper.CompiledType):  # a type built on an information object class
         asn_type = asn_type._type
     return asn_type
@@ -126,11 +127,12 @@ class J2735Codec:
         self.fast_encoder = not asn_files or [Path(p).resolve() for p in asn_files] == [
             BUILTIN_ASN.resolve()
         ]
-        self._frame = _lookup(modules, "MessageFrame")
-        self._messages = {mid: _lookup(modules, name) for mid, name in MESSAGE_TYPES.items()}
-        self._part_ii = {pid: _lookup(modules, name) for pid, name in PART_II_TYPES.items()}
+        # the compiled types carry the checkers (the dict API); their codec-level types encode
         self._checked = {mid: _lookup_compiled(modules, name) for mid, name in MESSAGE_TYPES.items()}
         self._part_ii_checked = {pid: _lookup_compiled(modules, name) for pid, name in PART_II_TYPES.items()}
+        self._frame = _codec_type(_lookup_compiled(modules, "MessageFrame"))
+        self._messages = {mid: _codec_type(c) for mid, c in self._checked.items()}
+        self._part_ii = {pid: _codec_type(c) for pid, c in self._part_ii_checked.items()}
 
     def message_asn_type(self, msg_id: int) -> Any | None:
         """The compiled asn1tools type of a messageId's value (None when unknown)."""

@@ -128,6 +128,12 @@ _PARSED: dict[tuple[str, ...], dict[str, Any]] = {}
 _CHECKED: set[tuple[str, ...]] = set()
 
 
+def _paths_and_key(asn_files: Sequence[str | Path] | None) -> tuple[list[Path], tuple[str, ...]]:
+    """The ASN.1 files (default: the built-in module) and the per-process cache key of their set."""
+    paths = [Path(p) for p in (asn_files or [BUILTIN_ASN])]
+    return paths, tuple(str(p.resolve()) for p in paths)
+
+
 def compile_modules(
     asn_files: Sequence[str | Path] | None = None, cache_dir: Path | None | bool = True
 ) -> dict[str, dict[str, Any]]:
@@ -136,8 +142,7 @@ def compile_modules(
     ``cache_dir=True`` uses ``$XDG_CACHE_HOME/v2p-mesh`` (``~/.cache/v2p-mesh``); ``None`` or
     ``False`` disables the on-disk parse cache.
     """
-    paths = [Path(p) for p in (asn_files or [BUILTIN_ASN])]
-    key = tuple(str(p.resolve()) for p in paths)
+    paths, key = _paths_and_key(asn_files)
     if key in _COMPILED:
         return _COMPILED[key]
     where = _cache_dir() if cache_dir is True else (cache_dir or None)
@@ -157,8 +162,7 @@ def add_checkers(asn_files: Sequence[str | Path] | None = None) -> None:
     dict API needs them, to name an out-of-range field instead of encoding it wrapped."""
     from asn1tools.codecs import constraints_checker, type_checker
 
-    paths = [Path(p) for p in (asn_files or [BUILTIN_ASN])]
-    key = tuple(str(p.resolve()) for p in paths)
+    _paths, key = _paths_and_key(asn_files)
     if key in _CHECKED:
         return
     modules = compile_modules(asn_files)
